@@ -1,0 +1,1 @@
+"""Datasets on disk: the LeRobotDataset v3 layout (writer and reader)."""

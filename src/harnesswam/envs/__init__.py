@@ -1,0 +1,1 @@
+"""Environments: the Env protocol, the embedded MuJoCo tabletop suite, adapters."""

@@ -1,0 +1,1 @@
+"""Evaluation: runners, executors, metrics, plan diagnostics, reports."""

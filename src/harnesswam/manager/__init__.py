@@ -1,0 +1,1 @@
+"""The Task Manager: schema of reasoner outputs, prompts, reasoners."""

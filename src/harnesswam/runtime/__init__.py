@@ -1,0 +1,1 @@
+"""The runtime loop (Algorithm 1), recovery, budgets, baselines, configs."""

@@ -1,0 +1,1 @@
+"""Skill ontology, capability profiles, normalization and the executable-space projection compiler."""

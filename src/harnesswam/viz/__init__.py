@@ -1,0 +1,1 @@
+"""Episode traces, HTML reports, videos."""

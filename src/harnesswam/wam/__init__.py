@@ -1,0 +1,1 @@
+"""World Action Model backends behind one protocol: reset(prompt), infer(obs) -> ActionChunk."""
