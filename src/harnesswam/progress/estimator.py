@@ -1,0 +1,117 @@
+"""Inference with F_phi on CPU: batched ``estimate`` and the streaming ``reset``/``push`` used by the fast loop.
+
+The streaming form keeps a rolling cache of per-frame features, so each new step encodes only the newest pair of
+views; the first estimates of a skill repeat its first frame, exactly as in training.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from harnesswam._optional import require
+from harnesswam.errors import UserError
+from harnesswam.progress.checkpoint import LoadedCheckpoint, load_checkpoint
+from harnesswam.progress.events import ProgressEstimate
+from harnesswam.progress.text import MiniLMEmbedder, canonical_prompt
+from harnesswam.types import Observation
+
+torch = require("torch", "train")
+
+__all__ = ["ProgressEstimate", "ProgressEstimator"]
+
+
+class ProgressEstimator:
+    """A loaded progress model with a prompt-embedding cache and a streaming frame cache."""
+
+    def __init__(self, loaded: LoadedCheckpoint) -> None:
+        self.model = loaded.model.eval()
+        self.record = loaded.record
+        self.config = loaded.model.config
+        self.vocab = {p: i for i, p in enumerate(self.config.vocab)}
+        self._table = loaded.text_table
+        self._extra: dict[str, torch.Tensor] = {}  # MiniLM embeddings of prompts outside the vocabulary
+        self._minilm: MiniLMEmbedder | None = None
+        self._prompt: str | None = None
+        self._text: torch.Tensor | None = None
+        self._cache: deque[torch.Tensor] = deque(maxlen=self.config.window)
+        self._steps = 0
+
+    @classmethod
+    def load(cls, path: Path | str | None = None) -> ProgressEstimator:
+        """Load a checkpoint; None loads the shipped tabletop checkpoint."""
+        return cls(load_checkpoint(None if path is None else Path(path)))
+
+    @property
+    def window(self) -> int:
+        return self.config.window
+
+    def text_input(self, prompts: Sequence[str]) -> torch.Tensor:
+        """Model text input for prompts: vocabulary indices (learned) or MiniLM embeddings (any prompt)."""
+        keys = [canonical_prompt(p) for p in prompts]
+        if self.model.text_embed is not None:
+            unknown = [k for k in keys if k not in self.vocab]
+            if unknown:
+                raise UserError(f"prompt(s) {unknown} are not in this checkpoint's vocabulary (learned text "
+                                f"embedding); known prompts: {sorted(self.vocab)}")
+            return torch.tensor([self.vocab[k] for k in keys])
+        missing = sorted({k for k in keys if k not in self.vocab and k not in self._extra})
+        if missing:
+            if self._minilm is None:
+                self._minilm = MiniLMEmbedder()
+            for k, e in zip(missing, self._minilm.embed(missing), strict=True):
+                self._extra[k] = torch.from_numpy(e)
+        return torch.stack([self._table[self.vocab[k]] if k in self.vocab else self._extra[k] for k in keys])
+
+    def estimate(self, frames: np.ndarray, prompt: str | Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p, c, bins) for frames ``(L, V, H, W, 3)`` or ``(B, L, V, H, W, 3)`` uint8 (V = agent, wrist).
+
+        Unbatched input gives p, c as 0-d arrays and bins ``(n_bins,)``; fewer than L frames are padded at the
+        start by repeating the first frame."""
+        x = np.asarray(frames)
+        batched = x.ndim == 6
+        if not batched:
+            if x.ndim != 5:
+                raise UserError(f"frames must be (L, V, H, W, 3) or (B, L, V, H, W, 3), got shape {x.shape}")
+            x = x[None]
+        prompts = [prompt] * x.shape[0] if isinstance(prompt, str) else list(prompt)
+        if len(prompts) != x.shape[0]:
+            raise UserError(f"{len(prompts)} prompts for a batch of {x.shape[0]} windows")
+        b, length = x.shape[:2]
+        if not 1 <= length <= self.window:
+            raise UserError(f"a window holds 1..{self.window} timesteps, got {length}")
+        with torch.no_grad():
+            feats = self.model.encode_frames(torch.from_numpy(np.ascontiguousarray(x.reshape(b * length,
+                                                                                          *x.shape[2:]))))
+            feats = feats.reshape(b, length, *feats.shape[1:])
+            if length < self.window:
+                feats = torch.cat([feats[:, :1].expand(-1, self.window - length, -1, -1), feats], dim=1)
+            out = self.model(feats, self.text_input(prompts))
+        p, c, bins = out.progress.numpy(), out.completion.numpy(), out.bins.numpy()
+        return (p, c, bins) if batched else (p[0], c[0], bins[0])
+
+    def reset(self, prompt: str) -> None:
+        """Start a new skill with this prompt; clears the frame cache."""
+        self._prompt = canonical_prompt(prompt)
+        self._text = self.text_input([self._prompt])
+        self._cache.clear()
+        self._steps = 0
+
+    def push(self, obs: Observation) -> ProgressEstimate:
+        """Add the newest observation (both views) and estimate progress over the last L steps."""
+        if self._text is None:
+            raise UserError("call reset(prompt) before push(obs)")
+        views = np.stack([obs.agent_rgb, obs.wrist_rgb])[None]  # (1, V, H, W, 3)
+        with torch.no_grad():
+            feat = self.model.encode_frames(torch.from_numpy(np.ascontiguousarray(views)))[0]
+            if not self._cache:
+                self._cache.extend([feat] * self.window)
+            else:
+                self._cache.append(feat)
+            out = self.model(torch.stack(list(self._cache))[None], self._text)
+        self._steps += 1
+        return ProgressEstimate(progress=float(out.progress[0]), completion=float(out.completion[0]),
+                                bins=tuple(float(v) for v in out.bins[0]), step=self._steps)

@@ -1,0 +1,141 @@
+"""Held-out metrics of F_phi: progress MAE, completion AUROC, and the milestone events the detector raises."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from harnesswam._optional import require
+from harnesswam.progress.data import FrameStore, SegmentTable, SkillSegment
+from harnesswam.progress.events import MilestoneConfig, MilestoneDetector, ProgressEstimate
+from harnesswam.progress.model import ProgressNet
+from harnesswam.types import EventKind
+
+torch = require("torch", "train")
+
+
+@dataclass(frozen=True)
+class SegmentPrediction:
+    """Per-frame predictions and targets of one segment, streamed from its first frame."""
+
+    segment: SkillSegment
+    progress: np.ndarray  # (length,) predicted p
+    completion: np.ndarray  # (length,) predicted c
+    target: np.ndarray  # (length,) progress label
+    completion_target: np.ndarray  # (length,) completion label
+
+
+@dataclass(frozen=True)
+class ProgressMetrics:
+    """The numbers docs/progress.md reports."""
+
+    mae: float  # mean |p - y| over frames of successful segments
+    mae_failed: float  # mean |p - y| over frames of failed segments (y capped), nan if none
+    completion_auroc: float  # AUROC of c against the completion labels over all frames
+    false_completion_rate: float  # share of failed segments on which a likely-completion event fired
+    event_precision: float  # share of completion events within tolerance of a successful segment's end
+    event_recall: float  # share of successful segments with a completion event within tolerance of their end
+    n_success: int  # successful segments evaluated
+    n_failed: int  # failed segments evaluated
+    n_frames: int  # frames evaluated
+
+    def to_json(self) -> dict[str, float | int]:
+        return asdict(self)
+
+
+def window_features(model: ProgressNet, store: FrameStore, frames: torch.Tensor) -> torch.Tensor:
+    """Model features ``(B, L, V, D)`` of windows of global frame indices ``(B, L)``; each frame encoded once."""
+    if not model.trainable_encoder:
+        return store.inputs[frames].float()
+    uniq, inverse = torch.unique(frames, return_inverse=True)
+    return model.encode_frames(store.inputs[uniq])[inverse]
+
+
+def text_inputs(model: ProgressNet, prompt_ids: torch.Tensor, text_table: torch.Tensor | None) -> torch.Tensor:
+    """What the model's text path takes: MiniLM embedding rows or the vocabulary indices themselves."""
+    return prompt_ids if model.text_embed is not None else text_table[prompt_ids]
+
+
+def predict_table(model: ProgressNet, table: SegmentTable, store: FrameStore, text_table: torch.Tensor | None,
+                  batch: int = 512) -> list[SegmentPrediction]:
+    """Run the model over every window of every segment (eval mode, no gradient)."""
+    was_training = model.training
+    model.eval()
+    preds = []
+    with torch.no_grad():
+        for i, seg in enumerate(table.segments):
+            wb = table.segment_batch(i)
+            ps, cs = [], []
+            for j in range(0, wb.frames.shape[0], batch):
+                out = model(window_features(model, store, wb.frames[j:j + batch]),
+                            text_inputs(model, wb.prompts[j:j + batch], text_table))
+                ps.append(out.progress.numpy())
+                cs.append(out.completion.numpy())
+            preds.append(SegmentPrediction(seg, np.concatenate(ps), np.concatenate(cs), table.progress[i],
+                                           table.completion[i]))
+    model.train(was_training)
+    return preds
+
+
+def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney, ties counted half); nan when one class is absent."""
+    labels = labels.astype(bool)
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    ranks = np.empty(len(scores), np.float64)
+    sorted_scores = scores[order]
+    i = 0
+    while i < len(scores):  # average ranks over ties
+        j = i
+        while j + 1 < len(scores) and sorted_scores[j + 1] == sorted_scores[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+def completion_event_steps(pred: SegmentPrediction, config: MilestoneConfig) -> list[int]:
+    """Frame offsets (0-based in the segment) at which the detector raises likely-completion events."""
+    detector = MilestoneDetector(config)
+    detector.reset(node_id=None, budget=None)
+    steps = []
+    for t, (p, c) in enumerate(zip(pred.progress, pred.completion, strict=True)):
+        for event in detector.update(ProgressEstimate(float(p), float(c), step=t + 1)):
+            if event.kind is EventKind.LIKELY_COMPLETE:
+                steps.append(t)
+    return steps
+
+
+def _mae(preds: list[SegmentPrediction]) -> float:
+    if not preds:
+        return float("nan")
+    return float(np.mean(np.concatenate([np.abs(p.progress - p.target) for p in preds])))
+
+
+def progress_metrics(preds: list[SegmentPrediction], milestones: MilestoneConfig | None = None,
+                     tolerance: int = 10) -> ProgressMetrics:
+    """Aggregate the held-out metrics over segment predictions."""
+    milestones = milestones or MilestoneConfig()
+    succ = [p for p in preds if p.segment.success]
+    fail = [p for p in preds if not p.segment.success]
+    scores = np.concatenate([p.completion for p in preds])
+    labels = np.concatenate([p.completion_target for p in preds])
+    hits = n_events = n_good_events = n_false = 0
+    for p in preds:
+        steps = completion_event_steps(p, milestones)
+        n_events += len(steps)
+        if p.segment.success:
+            good = sum(1 for s in steps if abs(s - (p.segment.length - 1)) <= tolerance)
+            n_good_events += good
+            hits += good > 0
+        else:
+            n_false += bool(steps)
+    return ProgressMetrics(
+        mae=_mae(succ), mae_failed=_mae(fail), completion_auroc=auroc(scores, labels),
+        false_completion_rate=n_false / len(fail) if fail else float("nan"),
+        event_precision=n_good_events / n_events if n_events else float("nan"),
+        event_recall=hits / len(succ) if succ else float("nan"),
+        n_success=len(succ), n_failed=len(fail), n_frames=int(labels.size))

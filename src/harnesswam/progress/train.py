@@ -1,0 +1,217 @@
+"""Train F_phi on the skill segments of a LeRobot v3 dataset: AdamW, episode split, best-by-validation-MAE
+checkpoint, resumable, with a tqdm bar showing loss and ETA."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harnesswam._optional import require
+from harnesswam.errors import UserError
+from harnesswam.progress.checkpoint import atomic_save, save_checkpoint
+from harnesswam.progress.data import (
+    FrameStore,
+    LabelConfig,
+    SegmentTable,
+    build_frame_store,
+    read_segments,
+    split_episodes,
+)
+from harnesswam.progress.encoders import EncoderKind, to_tensor
+from harnesswam.progress.evaluate import ProgressMetrics, predict_table, progress_metrics, text_inputs, window_features
+from harnesswam.progress.losses import LossConfig, progress_loss
+from harnesswam.progress.model import ProgressModelConfig, ProgressNet
+from harnesswam.progress.text import MiniLMEmbedder, TextKind, build_vocab
+
+torch = require("torch", "train")
+tqdm = require("tqdm", "train").tqdm
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on (stored in the checkpoint)."""
+
+    encoder: EncoderKind = EncoderKind.MOBILENET  # image encoder
+    text: TextKind = TextKind.MINILM  # prompt embedding
+    image_size: int = 96  # encoder input resolution
+    siglip_path: str | None = None  # local SigLIP2 weights (encoder=siglip only)
+    epochs: int = 12  # passes over the training frames
+    lr: float = 1e-3  # AdamW peak learning rate (cosine decay after a short warm-up)
+    weight_decay: float = 0.05  # AdamW weight decay
+    groups: int = 16  # G: segment groups per batch
+    group_size: int = 8  # S: consecutive windows per group (the temporal loss terms compare them)
+    endpoint_prob: float = 0.25  # share of groups anchored at a segment's start or end
+    val_fraction: float = 0.15  # episodes held out for checkpoint selection
+    test_fraction: float = 0.15  # episodes held out for the reported metrics
+    seed: int = 0  # split, initialisation and sampling seed
+    threads: int = 2  # torch CPU threads
+    loss: LossConfig = field(default_factory=LossConfig)  # weights of the six terms
+    labels: LabelConfig = field(default_factory=LabelConfig)  # label derivation
+    model: ProgressModelConfig = field(default_factory=ProgressModelConfig)  # architecture; encoder/text/vocab set here
+
+    def to_json(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["model"] = self.model.to_json()
+        return json.loads(json.dumps(data))  # enums -> their string values
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a finished run reports."""
+
+    checkpoint: Path
+    best_epoch: int
+    val: ProgressMetrics
+    seconds: float
+
+
+def _resume_path(out: Path) -> Path:
+    return out.with_name(out.name + ".resume")
+
+
+def _fingerprint(root: Path, segments: list) -> str:
+    h = hashlib.sha256()
+    for s in segments:
+        h.update(f"{s.episode}:{s.prompt}:{s.start}:{s.end}:{s.outcome};".encode())
+    return h.hexdigest()[:16]
+
+
+def _encode_fn(model: ProgressNet):
+    """Frames ``(n, V, H, W, 3)`` uint8 -> what the frame store keeps for this encoder."""
+    def encode(views: torch.Tensor) -> torch.Tensor:
+        if model.trainable_encoder:  # keep resized uint8 frames; the CNN is trained on them
+            n, v = views.shape[:2]
+            x = to_tensor(views.reshape(n * v, *views.shape[2:]), model.encoder.image_size)
+            x = (x * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1)
+            return x.reshape(n, v, *x.shape[1:])
+        with torch.no_grad():
+            return model.encode_frames(views).to(torch.float16)
+    return encode
+
+
+def _load_store(ds: object, episodes: list[int], model: ProgressNet, cache: Path | None, key: str) -> FrameStore:
+    if cache is not None and (cache / f"{key}.pt").is_file():
+        data = torch.load(cache / f"{key}.pt", weights_only=True)
+        return FrameStore(inputs=data["inputs"], offsets={int(k): int(v) for k, v in data["offsets"].items()})
+    with tqdm(total=len(episodes), desc="encode frames", unit="ep") as bar:
+        store = build_frame_store(ds, episodes, _encode_fn(model), progress=bar.update)
+    if cache is not None:
+        atomic_save({"inputs": store.inputs, "offsets": {str(k): v for k, v in store.offsets.items()}},
+                    cache / f"{key}.pt")
+    return store
+
+
+def _set_normalisation(model: ProgressNet, store: FrameStore, train: SegmentTable) -> None:
+    if model.trainable_encoder:
+        return
+    idx = torch.from_numpy(np.unique(np.concatenate([w[:, -1] for w in train.windows])))
+    feats = store.inputs[idx].float()
+    model.feat_mean.copy_(feats.mean(0))
+    model.feat_std.copy_(feats.std(0).clamp_min(1e-3))
+
+
+def _lr_at(step: int, total: int, peak: float) -> float:
+    warm = max(1, total // 20)
+    if step < warm:
+        return peak * (step + 1) / warm
+    return peak * 0.5 * (1.0 + math.cos(math.pi * (step - warm) / max(1, total - warm)))
+
+
+def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = False,
+                   cache_dir: Path | None = None, show_progress: bool = True) -> TrainResult:
+    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``."""
+    t0 = time.time()
+    torch.set_num_threads(config.threads)
+    ds, segments = read_segments(Path(data))
+    episodes = sorted({s.episode for s in segments})
+    split = split_episodes(len(episodes), config.val_fraction, config.test_fraction, config.seed)
+    split = {k: [episodes[i] for i in v] for k, v in split.items()}
+    vocab = build_vocab([s.prompt for s in segments])
+    enc = replace(config.model.encoder, kind=config.encoder, image_size=config.image_size,
+                  siglip_path=config.siglip_path)
+    mcfg = replace(config.model, encoder=enc, text=config.text, vocab=vocab)
+    config = replace(config, model=mcfg)
+    torch.manual_seed(config.seed)
+    model = ProgressNet(mcfg)
+    text_table = torch.from_numpy(MiniLMEmbedder().embed(vocab)) if config.text is TextKind.MINILM else None
+    fingerprint = _fingerprint(Path(data), segments)
+    key = f"{fingerprint}-{enc.kind.value}-{enc.image_size}-{enc.grid}"
+    store = _load_store(ds, episodes, model, cache_dir, key)
+    tables = {}
+    for name, eps in split.items():
+        segs = [s for s in segments if s.episode in set(eps)]
+        if segs:
+            tables[name] = SegmentTable(segs, store, vocab, config.labels, mcfg.window, mcfg.n_bins)
+    if "train" not in tables or "val" not in tables:
+        raise UserError(f"{data}: too few episodes with segments to form train and validation splits")
+    train, val = tables["train"], tables["val"]
+    _set_normalisation(model, store, train)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
+    steps_per_epoch = max(1, train.n_frames // (config.groups * config.group_size))
+    total = steps_per_epoch * config.epochs
+    rng = np.random.default_rng(config.seed)
+    start_epoch, best, best_epoch, history = 0, float("inf"), -1, []
+    if resume:
+        state = _load_resume(out, fingerprint, config)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        rng.bit_generator.state = state["rng"]
+        start_epoch, best, best_epoch, history = state["epoch"], state["best"], state["best_epoch"], state["history"]
+    record = {"labels": asdict(config.labels), "train_config": config.to_json(), "split": split,
+              "dataset": {"root": str(data), "fingerprint": fingerprint, "segments": len(segments)}}
+    for epoch in range(start_epoch, config.epochs):
+        model.train()
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs}", disable=not show_progress)
+        running = None
+        for i in bar:
+            for g in opt.param_groups:
+                g["lr"] = _lr_at(epoch * steps_per_epoch + i, total, config.lr)
+            batch = train.sample(rng, config.groups, config.group_size, config.endpoint_prob)
+            out_b = model(window_features(model, store, batch.frames), text_inputs(model, batch.prompts, text_table))
+            loss, terms = progress_loss(out_b, batch.targets, config.loss)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 1.0)
+            opt.step()
+            running = float(loss) if running is None else 0.95 * running + 0.05 * float(loss)
+            bar.set_postfix(loss=f"{running:.3f}", reg=f"{terms['reg']:.3f}", succ=f"{terms['success']:.3f}")
+        metrics = progress_metrics(predict_table(model, val, store, text_table))
+        history.append({"epoch": epoch + 1, "loss": running, **metrics.to_json()})
+        if show_progress:
+            tqdm.write(f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
+                       f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}")
+        if metrics.mae < best:
+            best, best_epoch = metrics.mae, epoch + 1
+            save_checkpoint(out, model, text_table, **record, metrics={"val": metrics.to_json()},
+                            epoch=epoch + 1, history=history)
+        atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": rng.bit_generator.state,
+                     "epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "history": history,
+                     "fingerprint": fingerprint, "train_config": config.to_json()}, _resume_path(out))
+    from harnesswam.progress.checkpoint import load_checkpoint
+
+    best_val = load_checkpoint(out).record["metrics"]["val"]
+    return TrainResult(checkpoint=out, best_epoch=best_epoch, val=ProgressMetrics(**best_val),
+                       seconds=time.time() - t0)
+
+
+def _load_resume(out: Path, fingerprint: str, config: TrainConfig) -> dict[str, Any]:
+    path = _resume_path(out)
+    if not path.is_file():
+        raise UserError(f"--resume: no training state at {path} (start without --resume)")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state["fingerprint"] != fingerprint:
+        raise UserError(f"--resume: {path} was trained on a different dataset")
+    stored = {k: v for k, v in state["train_config"].items() if k != "epochs"}
+    current = {k: v for k, v in config.to_json().items() if k != "epochs"}
+    if stored != current:
+        diff = sorted(k for k in current if stored.get(k) != current[k])
+        raise UserError(f"--resume: the training config differs from the saved run in {diff}")
+    return state
