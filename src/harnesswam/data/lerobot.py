@@ -1,0 +1,456 @@
+"""LeRobotDataset v3.0 on disk: a streaming writer for demonstrations and a reader for ours and users' datasets.
+
+Layout (LeRobot ``CODEBASE_VERSION = "v3.0"``)::
+
+    meta/info.json                          codebase_version, fps, features (dtype/shape/names), path templates
+    meta/stats.json                         mean/std/min/max/count per numeric feature (images per channel in [0,1])
+    meta/tasks.parquet                      task string (pandas index "task") -> task_index
+    meta/episodes/chunk-000/file-000.parquet  one row per episode: length, tasks, offsets, subtask list columns
+    data/chunk-000/file-000.parquet         one row per frame
+    videos/<video key>/chunk-000/file-000.mp4  all episodes back to back; an episode is a timestamp window
+
+Skill segments follow LeRobot's subtask-annotation columns (`subtask_names`, `subtask_start_frames`,
+`subtask_end_frames`, end inclusive) plus ours, `subtask_outcomes` ("success" or a failure kind). This writer puts
+every episode in file 000 of chunk 000 (no size-based rotation); the reader follows whatever offsets a dataset has.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harnesswam._optional import require
+from harnesswam.errors import UserError
+
+CODEBASE_VERSION = "v3.0"
+FPS = 20
+AGENT_KEY = "observation.images.agent"
+WRIST_KEY = "observation.images.wrist"
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+VIDEO_KEYS = (AGENT_KEY, WRIST_KEY)
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+JOINT_NAMES = tuple(f"joint_{i}" for i in range(1, 8))
+STATE_NAMES = (*JOINT_NAMES, "gripper")
+ACTION_NAMES = (*(f"{j}_target" for j in JOINT_NAMES), "gripper_target")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One skill execution inside an episode: its prompt, first and last frame (inclusive), and outcome."""
+
+    prompt: str
+    start: int
+    end: int
+    outcome: str = "success"  # "success" or the failure kind
+
+
+@dataclass(frozen=True)
+class EpisodeMeta:
+    """What the episodes table says about one episode."""
+
+    index: int
+    length: int
+    task: str
+    segments: tuple[Segment, ...] = ()
+
+
+@dataclass(frozen=True)
+class EpisodeFrames:
+    """The frames of one episode: two camera streams, proprioception and actions, aligned by frame."""
+
+    agent: np.ndarray  # (T, H, W, 3) uint8
+    wrist: np.ndarray  # (T, H, W, 3) uint8
+    state: np.ndarray  # (T, D) float32: joints then gripper
+    action: np.ndarray  # (T, A) float32
+
+    def __len__(self) -> int:
+        return int(self.state.shape[0])
+
+
+def features(image_size: tuple[int, int], fps: int = FPS) -> dict[str, Any]:
+    """The `info.json` feature table of a HarnessWAM tabletop dataset."""
+    h, w = image_size
+    video = {
+        "dtype": "video",
+        "shape": [h, w, 3],
+        "names": ["height", "width", "channels"],
+        "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": "yuv420p",
+                 "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False},
+    }
+    scalar = {"shape": [1], "names": None}
+    return {
+        AGENT_KEY: video,
+        WRIST_KEY: json.loads(json.dumps(video)),
+        STATE_KEY: {"dtype": "float32", "shape": [len(STATE_NAMES)], "names": list(STATE_NAMES)},
+        ACTION_KEY: {"dtype": "float32", "shape": [len(ACTION_NAMES)], "names": list(ACTION_NAMES)},
+        "timestamp": {"dtype": "float32", **scalar},
+        "frame_index": {"dtype": "int64", **scalar},
+        "episode_index": {"dtype": "int64", **scalar},
+        "index": {"dtype": "int64", **scalar},
+        "task_index": {"dtype": "int64", **scalar},
+    }
+
+
+# ---- reader -----------------------------------------------------------------------------------------------
+
+
+class LeRobotDataset:
+    """A LeRobot v3.0 dataset on disk; construction validates the layout and names what is missing."""
+
+    def __init__(self, root: str | Path, agent_key: str = AGENT_KEY, wrist_key: str = WRIST_KEY) -> None:
+        self.root = Path(root)
+        self.info = _read_info(self.root)
+        self.fps = int(self.info["fps"])
+        self.agent_key, self.wrist_key = agent_key, wrist_key
+        feats = self.info.get("features")
+        if not isinstance(feats, dict):
+            raise UserError(f"{self.root}/meta/info.json: 'features' must be an object")
+        for key in (agent_key, wrist_key, STATE_KEY, ACTION_KEY):
+            if key not in feats:
+                raise UserError(f"{self.root}/meta/info.json: feature {key!r} is missing (has {sorted(feats)})")
+        self._rows = _read_episode_rows(self.root)
+        self.episodes = tuple(_episode_meta(r, self.root) for r in self._rows)
+        if not (self.root / "meta" / "tasks.parquet").is_file():
+            raise UserError(f"{self.root}: meta/tasks.parquet is missing")
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def tasks(self) -> dict[int, str]:
+        """task_index -> task string, from meta/tasks.parquet."""
+        table = require("pyarrow.parquet", "sim").read_table(self.root / "meta" / "tasks.parquet").to_pylist()
+        return {int(r["task_index"]): str(r.get("task", r.get("__index_level_0__"))) for r in table}
+
+    def load_episode(self, i: int) -> EpisodeFrames:
+        """Decode episode `i`: both camera streams and its state/action rows."""
+        if not 0 <= i < len(self.episodes):
+            raise UserError(f"{self.root}: episode {i} out of range (dataset has {len(self.episodes)})")
+        row, meta = self._rows[i], self.episodes[i]
+        table = self._data_rows(row, meta.index)
+        state = np.asarray(table[STATE_KEY], dtype=np.float32).reshape(meta.length, -1)
+        action = np.asarray(table[ACTION_KEY], dtype=np.float32).reshape(meta.length, -1)
+        agent = self._video(row, self.agent_key, meta.length)
+        wrist = self._video(row, self.wrist_key, meta.length)
+        return EpisodeFrames(agent=agent, wrist=wrist, state=state, action=action)
+
+    def _data_rows(self, row: Mapping[str, Any], episode: int) -> dict[str, list[Any]]:
+        pq = require("pyarrow.parquet", "sim")
+        path = self.root / str(self.info.get("data_path", DATA_PATH)).format(
+            chunk_index=int(row.get("data/chunk_index", 0)), file_index=int(row.get("data/file_index", 0)))
+        if not path.is_file():
+            raise UserError(f"{self.root}: data file {path.relative_to(self.root)} is missing")
+        table = pq.read_table(path, columns=["episode_index", "frame_index", STATE_KEY, ACTION_KEY]).to_pydict()
+        picked = sorted((f, k) for k, (e, f) in enumerate(zip(table["episode_index"], table["frame_index"],
+                                                                  strict=True)) if e == episode)
+        if len(picked) != int(row["length"]):
+            raise UserError(f"{path}: episode {episode} has {len(picked)} rows, its episodes row says {row['length']}")
+        return {key: [table[key][k] for _, k in picked] for key in (STATE_KEY, ACTION_KEY)}
+
+    def _video(self, row: Mapping[str, Any], key: str, length: int) -> np.ndarray:
+        path = self.root / str(self.info.get("video_path", VIDEO_PATH)).format(
+            video_key=key, chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
+            file_index=int(row.get(f"videos/{key}/file_index", 0)))
+        if not path.is_file():
+            raise UserError(f"{self.root}: video {path.relative_to(self.root)} is missing")
+        start = round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * self.fps)
+        frames = read_video(path, start, length)
+        if len(frames) != length:
+            raise UserError(f"{path}: expected {length} frames from frame {start}, decoded {len(frames)}")
+        return np.stack(frames)
+
+
+def read_video(path: Path, start: int, count: int) -> list[np.ndarray]:
+    """Frames start .. start+count-1 of an mp4, decoded with imageio's ffmpeg plugin."""
+    imageio = require("imageio.v2", "sim")
+    frames: list[np.ndarray] = []
+    with imageio.get_reader(path, "ffmpeg") as reader:
+        for k, frame in enumerate(reader):
+            if k >= start + count:
+                break
+            if k >= start:
+                frames.append(np.asarray(frame, dtype=np.uint8))
+    return frames
+
+
+def _read_info(root: Path) -> dict[str, Any]:
+    path = root / "meta" / "info.json"
+    if not root.is_dir():
+        raise UserError(f"dataset directory not found: {root}")
+    if not path.is_file():
+        raise UserError(f"{root}: not a LeRobot dataset (meta/info.json is missing)")
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(info, dict):
+        raise UserError(f"{path}: expected a JSON object")
+    version = info.get("codebase_version")
+    if version != CODEBASE_VERSION:
+        raise UserError(f"{path}: codebase_version is {version!r}; only LeRobot {CODEBASE_VERSION!r} datasets are "
+                        "supported (convert older ones with LeRobot's convert_dataset_v21_to_v30)")
+    if not isinstance(info.get("fps"), int | float) or info["fps"] <= 0:
+        raise UserError(f"{path}: 'fps' must be a positive number, got {info.get('fps')!r}")
+    return info
+
+
+def _read_episode_rows(root: Path) -> list[dict[str, Any]]:
+    pq = require("pyarrow.parquet", "sim")
+    files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise UserError(f"{root}: no episode tables under meta/episodes/chunk-*/file-*.parquet")
+    rows = [r for f in files for r in pq.read_table(f).to_pylist()]
+    for r in rows:
+        for col in ("episode_index", "length"):
+            if col not in r:
+                raise UserError(f"{root}/meta/episodes: column {col!r} is missing")
+    return sorted(rows, key=lambda r: int(r["episode_index"]))
+
+
+def _episode_meta(row: Mapping[str, Any], root: Path) -> EpisodeMeta:
+    tasks = row.get("tasks") or [""]
+    names = row.get("subtask_names") or []
+    starts, ends = row.get("subtask_start_frames") or [], row.get("subtask_end_frames") or []
+    outcomes = row.get("subtask_outcomes") or ["success"] * len(names)  # users' datasets: all successes
+    if not len(names) == len(starts) == len(ends) == len(outcomes):
+        raise UserError(f"{root}/meta/episodes: episode {row['episode_index']}: subtask columns differ in length")
+    segments = tuple(Segment(str(p), int(s), int(e), str(o)) for p, s, e, o in zip(names, starts, ends, outcomes,
+                                                                                    strict=True))
+    return EpisodeMeta(index=int(row["episode_index"]), length=int(row["length"]), task=str(tasks[0]),
+                       segments=segments)
+
+
+
+# ---- writer -----------------------------------------------------------------------------------------------
+
+
+class _Stats:
+    """Running mean/std/min/max of one feature over frames (vectors per element, images per channel)."""
+
+    def __init__(self) -> None:
+        self.count, self.total, self.squares, self.low, self.high = 0, 0.0, 0.0, np.inf, -np.inf
+
+    def add(self, values: np.ndarray) -> None:
+        """`values`: (N, D) rows, each row one observation of the D elements."""
+        v = values.astype(np.float64)
+        self.count += v.shape[0]
+        self.total = self.total + v.sum(0)
+        self.squares = self.squares + (v * v).sum(0)
+        self.low, self.high = np.minimum(self.low, v.min(0)), np.maximum(self.high, v.max(0))
+
+    def to_json(self, shape: tuple[int, ...]) -> dict[str, list[Any]]:
+        mean = self.total / self.count
+        std = np.sqrt(np.maximum(self.squares / self.count - mean * mean, 0.0))
+        out = {k: np.asarray(a, dtype=np.float64).reshape(shape).tolist()
+               for k, a in (("mean", mean), ("std", std), ("min", self.low), ("max", self.high))}
+        return out | {"count": [self.count]}
+
+
+class LeRobotWriter:
+    """Streams episodes into a new LeRobot v3.0 dataset at `root`.
+
+    Atomic: everything is written into a temporary directory beside `root` and renamed to `root` by `close()`;
+    `abort()` (or an exception inside a `with` block) removes it, so an interrupted run leaves no half dataset."""
+
+    def __init__(self, root: str | Path, image_size: tuple[int, int] = (256, 256), fps: int = FPS,
+                 robot_type: str = "harnesswam_tabletop", crf: int = 18) -> None:
+        self.root = Path(root)
+        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
+            raise UserError(f"output {self.root} already exists and is not empty; choose a new directory")
+        h, w = image_size
+        if h % 2 or w % 2 or h < 16 or w < 16:
+            raise UserError(f"image size {image_size} must be even and at least 16 pixels (H.264, yuv420p)")
+        self.image_size, self.fps, self.robot_type, self.crf = (h, w), fps, robot_type, crf
+        self.root.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.", suffix=".partial", dir=self.root.parent))
+        self._videos: dict[str, Any] = {}
+        self._data_writer: Any = None
+        self._episode_rows: list[dict[str, Any]] = []
+        self._tasks: dict[str, int] = {}
+        self._stats = {k: _Stats() for k in (*VIDEO_KEYS, STATE_KEY, ACTION_KEY, "timestamp", "frame_index",
+                                             "episode_index", "index", "task_index")}
+        self._frames = 0  # frames written so far (the global index of the next frame)
+        self._current: dict[str, Any] | None = None
+        self._closed = False
+
+    def __enter__(self) -> LeRobotWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    # -- episodes --
+
+    def begin_episode(self, task: str) -> None:
+        """Start a new episode of `task` (the natural-language instruction)."""
+        if self._current is not None:
+            raise RuntimeError("begin_episode called twice without end_episode")
+        self._current = {"task": task, "state": [], "action": []}
+
+    def add_frame(self, agent: np.ndarray, wrist: np.ndarray, state: np.ndarray, action: np.ndarray) -> None:
+        """Append one control step: both camera images (H, W, 3) uint8, the state and the action (8,)."""
+        if self._current is None:
+            raise RuntimeError("add_frame called outside an episode")
+        images = ((AGENT_KEY, agent), (WRIST_KEY, wrist))
+        for key, img in images:
+            if img.shape != (*self.image_size, 3) or img.dtype != np.uint8:
+                raise ValueError(f"{key}: expected {(*self.image_size, 3)} uint8, got {img.shape} {img.dtype}")
+        for key, vec, names in ((STATE_KEY, state, STATE_NAMES), (ACTION_KEY, action, ACTION_NAMES)):
+            if np.shape(vec) != (len(names),):
+                raise ValueError(f"{key}: expected shape ({len(names)},), got {np.shape(vec)}")
+        for key, img in images:
+            self._video_writer(key).append_data(img)
+            self._stats[key].add(img.reshape(-1, 3) / 255.0)
+        self._current["state"].append(np.asarray(state, dtype=np.float32))
+        self._current["action"].append(np.asarray(action, dtype=np.float32))
+
+    def end_episode(self, segments: Sequence[Segment] = ()) -> EpisodeMeta:
+        """Close the current episode with its skill segments; returns what the episodes table records."""
+        cur = self._current
+        if cur is None or not cur["state"]:
+            raise RuntimeError("end_episode called without frames")
+        n, ep = len(cur["state"]), len(self._episode_rows)
+        segments_valid(segments, n)  # on a bad segment the episode stays open
+        self._current = None
+        task_index = self._tasks.setdefault(cur["task"], len(self._tasks))
+        cols = {STATE_KEY: np.stack(cur["state"]), ACTION_KEY: np.stack(cur["action"]),
+                "timestamp": (np.arange(n) / self.fps).astype(np.float32), "frame_index": np.arange(n),
+                "episode_index": np.full(n, ep), "index": self._frames + np.arange(n),
+                "task_index": np.full(n, task_index)}
+        self._write_rows(cols)
+        for key, values in cols.items():
+            self._stats[key].add(values.reshape(n, -1))
+        self._episode_rows.append(self._episode_row(ep, cur["task"], n, segments))
+        self._frames += n
+        return EpisodeMeta(ep, n, cur["task"], tuple(segments))
+
+    def add_episode(self, task: str, frames: EpisodeFrames, segments: Sequence[Segment] = ()) -> EpisodeMeta:
+        """Write a whole episode held in memory."""
+        self.begin_episode(task)
+        for t in range(len(frames)):
+            self.add_frame(frames.agent[t], frames.wrist[t], frames.state[t], frames.action[t])
+        return self.end_episode(segments)
+
+    def _episode_row(self, ep: int, task: str, n: int, segments: Sequence[Segment]) -> dict[str, Any]:
+        row: dict[str, Any] = {"episode_index": ep, "tasks": [task], "length": n, "data/chunk_index": 0,
+                               "data/file_index": 0, "dataset_from_index": self._frames,
+                               "dataset_to_index": self._frames + n}
+        for key in VIDEO_KEYS:
+            row |= {f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
+                    f"videos/{key}/from_timestamp": self._frames / self.fps,
+                    f"videos/{key}/to_timestamp": (self._frames + n) / self.fps}
+        return row | {"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
+                      "subtask_names": [s.prompt for s in segments],
+                      "subtask_start_frames": [s.start for s in segments],
+                      "subtask_end_frames": [s.end for s in segments],
+                      "subtask_outcomes": [s.outcome for s in segments]}
+
+    # -- files --
+
+    def _video_writer(self, key: str) -> Any:
+        if key not in self._videos:
+            imageio = require("imageio.v2", "sim")
+            path = self._tmp / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._videos[key] = imageio.get_writer(
+                path, format="FFMPEG", mode="I", fps=self.fps, codec="libx264", pixelformat="yuv420p", quality=None,
+                macro_block_size=1, ffmpeg_log_level="error",
+                output_params=["-crf", str(self.crf), "-preset", "veryfast", "-g", str(2 * self.fps)])
+        return self._videos[key]
+
+    def _write_rows(self, cols: Mapping[str, np.ndarray]) -> None:
+        pa, pq = require("pyarrow", "sim"), require("pyarrow.parquet", "sim")
+        arrays = {k: pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1), pa.float32()), v.shape[1])
+                  if v.ndim == 2 else pa.array(v, pa.float32() if k == "timestamp" else pa.int64())
+                  for k, v in cols.items()}
+        table = pa.table(arrays)
+        if self._data_writer is None:
+            path = self._tmp / DATA_PATH.format(chunk_index=0, file_index=0)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._data_writer = pq.ParquetWriter(path, table.schema)
+        self._data_writer.write_table(table)
+
+    def close(self) -> Path:
+        """Finish every file, write the metadata and move the dataset into place; returns its root."""
+        if self._closed:
+            return self.root
+        if self._current is not None or not self._episode_rows:
+            self.abort()
+            raise RuntimeError("close: an episode is still open or no episode was written")
+        try:
+            self._finish_files()
+            self._write_meta()
+            if self.root.exists():
+                self.root.rmdir()  # empty (checked at construction)
+            self._tmp.rename(self.root)
+        except BaseException:
+            self.abort()
+            raise
+        self._closed = True
+        return self.root
+
+    def abort(self) -> None:
+        """Drop everything written so far."""
+        self._finish_files()
+        shutil.rmtree(self._tmp, ignore_errors=True)
+        self._closed = True
+
+    def _finish_files(self) -> None:
+        for writer in self._videos.values():
+            writer.close()
+        self._videos.clear()
+        if self._data_writer is not None:
+            self._data_writer.close()
+            self._data_writer = None
+
+    def _write_meta(self) -> None:
+        pa, pq = require("pyarrow", "sim"), require("pyarrow.parquet", "sim")
+        meta = self._tmp / "meta"
+        (meta / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
+        pq.write_table(pa.Table.from_pylist(self._episode_rows), self._tmp / EPISODES_PATH.format(chunk_index=0,
+                                                                                                  file_index=0))
+        pq.write_table(_tasks_table(pa, self._tasks), meta / "tasks.parquet")
+        feats = features(self.image_size, self.fps)
+        stats = {k: s.to_json((3, 1, 1) if k in VIDEO_KEYS else (-1,)) for k, s in self._stats.items()}
+        n = len(self._episode_rows)
+        info = {"codebase_version": CODEBASE_VERSION, "robot_type": self.robot_type, "total_episodes": n,
+                "total_frames": self._frames, "total_tasks": len(self._tasks), "chunks_size": 1000,
+                "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": self.fps,
+                "splits": {"train": f"0:{n}"}, "data_path": DATA_PATH, "video_path": VIDEO_PATH, "features": feats}
+        _write_json(meta / "stats.json", stats)
+        _write_json(meta / "info.json", info)
+
+
+def _tasks_table(pa: Any, tasks: Mapping[str, int]) -> Any:
+    """tasks.parquet as LeRobot writes it with pandas: the task string is the (named) index."""
+    pandas_meta = {"index_columns": ["task"], "column_indexes": [], "columns": [
+        {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
+         "metadata": None},
+        {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
+        "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.0"}
+    table = pa.table({"task_index": pa.array(list(tasks.values()), pa.int64()),
+                      "task": pa.array(list(tasks), pa.string())})
+    return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+
+
+def segments_valid(segments: Sequence[Segment], length: int) -> None:
+    """Raise ValueError unless every segment lies in [0, length) with start <= end."""
+    for s in segments:
+        if not 0 <= s.start <= s.end < length:
+            raise ValueError(f"segment {s} does not lie inside an episode of {length} frames")
