@@ -1,7 +1,68 @@
-"""CLI commands of this area (filled in by its issue)."""
+"""CLI commands of the progress estimator: `train-progress` and `eval-progress`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import typer
+
+from harnesswam.errors import UserError
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
+    app.command("train-progress", help="Train the progress estimator on a LeRobot v3 dataset with skill segments.")(
+        train_progress_cmd)
+    app.command("eval-progress", help="Held-out metrics of a progress checkpoint (MAE, AUROC, milestone events).")(
+        eval_progress_cmd)
+
+
+def train_progress_cmd(
+    data: Path = typer.Option(..., "--data", help="LeRobot v3 dataset directory with subtask annotations."),
+    out: Path = typer.Option(..., "--out", help="Checkpoint file to write (best validation progress MAE)."),
+    encoder: str = typer.Option("mobilenet", "--encoder", help="Image encoder: cnn, mobilenet or siglip."),
+    text: str = typer.Option("minilm", "--text", help="Prompt embedding: minilm or learned."),
+    epochs: int = typer.Option(12, "--epochs", min=1, help="Training epochs."),
+    image_size: int = typer.Option(96, "--image-size", min=16, help="Encoder input resolution (pixels)."),
+    lr: float = typer.Option(1e-3, "--lr", help="AdamW peak learning rate."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the episode split, initialisation and sampling."),
+    threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads."),
+    siglip_path: Path | None = typer.Option(None, "--siglip-path", help="Local SigLIP2 weights (encoder=siglip)."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Reuse encoded frames across runs here."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run saved beside --out."),
+) -> None:
+    """Train F_phi and print the validation metrics of the selected checkpoint."""
+    from harnesswam.progress.encoders import EncoderKind
+    from harnesswam.progress.text import TextKind
+    from harnesswam.progress.train import TrainConfig, train_progress
+
+    config = TrainConfig(encoder=_enum(EncoderKind, encoder, "--encoder"), text=_enum(TextKind, text, "--text"),
+                         epochs=epochs, image_size=image_size, lr=lr, seed=seed, threads=threads,
+                         siglip_path=None if siglip_path is None else str(siglip_path))
+    result = train_progress(data, out, config, resume=resume, cache_dir=cache_dir)
+    print(json.dumps({"checkpoint": str(result.checkpoint), "best_epoch": result.best_epoch,
+                      "seconds": round(result.seconds, 1), "val": result.val.to_json()}, indent=2))
+
+
+def eval_progress_cmd(
+    data: Path = typer.Option(..., "--data", help="LeRobot v3 dataset directory with subtask annotations."),
+    ckpt: Path | None = typer.Option(None, "--ckpt", help="Checkpoint (default: the shipped tabletop one)."),
+    split: str = typer.Option("test", "--split", help="test / val / train (the checkpoint's split) or all."),
+    tolerance: int = typer.Option(10, "--tolerance", min=0, help="Steps a completion event may be off the end."),
+    threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads."),
+) -> None:
+    """Print held-out metrics as JSON."""
+    from harnesswam._optional import require
+    from harnesswam.progress.evaluate import evaluate_checkpoint
+
+    require("torch", "train").set_num_threads(threads)
+    metrics = evaluate_checkpoint(data, ckpt, split=split, tolerance=tolerance, show_progress=True)
+    print(json.dumps(metrics.to_json(), indent=2))
+
+
+def _enum(kind, value: str, flag: str):
+    try:
+        return kind(value)
+    except ValueError:
+        raise UserError(f"{flag} must be one of {[k.value for k in kind]}, got {value!r}") from None

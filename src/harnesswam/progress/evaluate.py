@@ -2,12 +2,25 @@
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
 from harnesswam._optional import require
-from harnesswam.progress.data import FrameStore, SegmentTable, SkillSegment
+from harnesswam.errors import UserError
+from harnesswam.progress.checkpoint import load_checkpoint
+from harnesswam.progress.data import (
+    FrameStore,
+    LabelConfig,
+    SegmentTable,
+    SkillSegment,
+    build_frame_store,
+    read_segments,
+)
+from harnesswam.progress.encoders import to_tensor
 from harnesswam.progress.events import MilestoneConfig, MilestoneDetector, ProgressEstimate
 from harnesswam.progress.model import ProgressNet
 from harnesswam.types import EventKind
@@ -42,6 +55,27 @@ class ProgressMetrics:
 
     def to_json(self) -> dict[str, float | int]:
         return asdict(self)
+
+
+def segments_fingerprint(segments: list[SkillSegment]) -> str:
+    """Short hash of a dataset's segment annotations (ties a checkpoint's split to its dataset)."""
+    h = hashlib.sha256()
+    for s in segments:
+        h.update(f"{s.episode}:{s.prompt}:{s.start}:{s.end}:{s.outcome};".encode())
+    return h.hexdigest()[:16]
+
+
+def store_encoder(model: ProgressNet) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Frames ``(n, V, H, W, 3)`` uint8 -> what a FrameStore keeps for this model's encoder."""
+    def encode(views: torch.Tensor) -> torch.Tensor:
+        if model.trainable_encoder:  # resized uint8 frames; the CNN runs on them during training
+            n, v = views.shape[:2]
+            x = to_tensor(views.reshape(n * v, *views.shape[2:]), model.encoder.image_size)
+            x = (x * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1)
+            return x.reshape(n, v, *x.shape[1:])
+        with torch.no_grad():
+            return model.encode_frames(views).to(torch.float16)
+    return encode
 
 
 def window_features(model: ProgressNet, store: FrameStore, frames: torch.Tensor) -> torch.Tensor:
@@ -139,3 +173,37 @@ def progress_metrics(preds: list[SegmentPrediction], milestones: MilestoneConfig
         event_precision=n_good_events / n_events if n_events else float("nan"),
         event_recall=hits / len(succ) if succ else float("nan"),
         n_success=len(succ), n_failed=len(fail), n_frames=int(labels.size))
+
+
+def evaluate_checkpoint(data: Path, ckpt: Path | None, split: str = "test", milestones: MilestoneConfig | None = None,
+                        tolerance: int = 10, show_progress: bool = False) -> ProgressMetrics:
+    """Metrics of a checkpoint on a dataset: its stored held-out split ("test"/"val") or every episode ("all")."""
+    loaded = load_checkpoint(ckpt)
+    ds, segments = read_segments(Path(data))
+    if split in ("test", "val", "train"):
+        stored = loaded.record.get("dataset", {})
+        if stored.get("fingerprint") != segments_fingerprint(segments):
+            raise UserError(f"--split {split}: {data} is not the dataset this checkpoint was trained on; "
+                            "use --split all on a separate dataset")
+        episodes = set(loaded.record["split"][split])
+    elif split == "all":
+        episodes = {s.episode for s in segments}
+    else:
+        raise UserError(f"--split must be test, val, train or all, got {split!r}")
+    segs = [s for s in segments if s.episode in episodes]
+    model = loaded.model
+    unknown = sorted({s.prompt for s in segs} - set(model.config.vocab))
+    if unknown and model.text_embed is not None:
+        raise UserError(f"prompts {unknown} are outside this checkpoint's learned vocabulary")
+    vocab = tuple(model.config.vocab) + tuple(unknown)
+    table = loaded.text_table
+    if unknown:
+        from harnesswam.progress.text import MiniLMEmbedder
+
+        table = torch.cat([table, torch.from_numpy(MiniLMEmbedder().embed(unknown))])
+    tqdm = __import__("tqdm").tqdm
+    with tqdm(total=len(episodes), desc="encode frames", unit="ep", disable=not show_progress) as bar:
+        store = build_frame_store(ds, sorted(episodes), store_encoder(model), progress=bar.update)
+    labels = LabelConfig(**loaded.record.get("labels", {}))
+    seg_table = SegmentTable(segs, store, vocab, labels, model.config.window, model.config.n_bins)
+    return progress_metrics(predict_table(model, seg_table, store, table), milestones, tolerance)

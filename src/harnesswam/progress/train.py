@@ -3,7 +3,6 @@ checkpoint, resumable, with a tqdm bar showing loss and ETA."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
@@ -24,8 +23,16 @@ from harnesswam.progress.data import (
     read_segments,
     split_episodes,
 )
-from harnesswam.progress.encoders import EncoderKind, to_tensor
-from harnesswam.progress.evaluate import ProgressMetrics, predict_table, progress_metrics, text_inputs, window_features
+from harnesswam.progress.encoders import EncoderKind
+from harnesswam.progress.evaluate import (
+    ProgressMetrics,
+    predict_table,
+    progress_metrics,
+    segments_fingerprint,
+    store_encoder,
+    text_inputs,
+    window_features,
+)
 from harnesswam.progress.losses import LossConfig, progress_loss
 from harnesswam.progress.model import ProgressModelConfig, ProgressNet
 from harnesswam.progress.text import MiniLMEmbedder, TextKind, build_vocab
@@ -76,32 +83,12 @@ def _resume_path(out: Path) -> Path:
     return out.with_name(out.name + ".resume")
 
 
-def _fingerprint(root: Path, segments: list) -> str:
-    h = hashlib.sha256()
-    for s in segments:
-        h.update(f"{s.episode}:{s.prompt}:{s.start}:{s.end}:{s.outcome};".encode())
-    return h.hexdigest()[:16]
-
-
-def _encode_fn(model: ProgressNet):
-    """Frames ``(n, V, H, W, 3)`` uint8 -> what the frame store keeps for this encoder."""
-    def encode(views: torch.Tensor) -> torch.Tensor:
-        if model.trainable_encoder:  # keep resized uint8 frames; the CNN is trained on them
-            n, v = views.shape[:2]
-            x = to_tensor(views.reshape(n * v, *views.shape[2:]), model.encoder.image_size)
-            x = (x * 255.0).round().to(torch.uint8).permute(0, 2, 3, 1)
-            return x.reshape(n, v, *x.shape[1:])
-        with torch.no_grad():
-            return model.encode_frames(views).to(torch.float16)
-    return encode
-
-
 def _load_store(ds: object, episodes: list[int], model: ProgressNet, cache: Path | None, key: str) -> FrameStore:
     if cache is not None and (cache / f"{key}.pt").is_file():
         data = torch.load(cache / f"{key}.pt", weights_only=True)
         return FrameStore(inputs=data["inputs"], offsets={int(k): int(v) for k, v in data["offsets"].items()})
     with tqdm(total=len(episodes), desc="encode frames", unit="ep") as bar:
-        store = build_frame_store(ds, episodes, _encode_fn(model), progress=bar.update)
+        store = build_frame_store(ds, episodes, store_encoder(model), progress=bar.update)
     if cache is not None:
         atomic_save({"inputs": store.inputs, "offsets": {str(k): v for k, v in store.offsets.items()}},
                     cache / f"{key}.pt")
@@ -141,7 +128,7 @@ def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = Fa
     torch.manual_seed(config.seed)
     model = ProgressNet(mcfg)
     text_table = torch.from_numpy(MiniLMEmbedder().embed(vocab)) if config.text is TextKind.MINILM else None
-    fingerprint = _fingerprint(Path(data), segments)
+    fingerprint = segments_fingerprint(segments)
     key = f"{fingerprint}-{enc.kind.value}-{enc.image_size}-{enc.grid}"
     store = _load_store(ds, episodes, model, cache_dir, key)
     tables = {}
@@ -158,13 +145,14 @@ def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = Fa
     steps_per_epoch = max(1, train.n_frames // (config.groups * config.group_size))
     total = steps_per_epoch * config.epochs
     rng = np.random.default_rng(config.seed)
-    start_epoch, best, best_epoch, history = 0, float("inf"), -1, []
+    start_epoch, best, best_epoch, history, best_metrics, best_state = 0, float("inf"), -1, [], {}, None
     if resume:
         state = _load_resume(out, fingerprint, config)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         rng.bit_generator.state = state["rng"]
         start_epoch, best, best_epoch, history = state["epoch"], state["best"], state["best_epoch"], state["history"]
+        best_metrics, best_state = state["best_metrics"], state["best_state"]
     record = {"labels": asdict(config.labels), "train_config": config.to_json(), "split": split,
               "dataset": {"root": str(data), "fingerprint": fingerprint, "segments": len(segments)}}
     for epoch in range(start_epoch, config.epochs):
@@ -181,7 +169,8 @@ def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = Fa
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             opt.step()
-            running = float(loss) if running is None else 0.95 * running + 0.05 * float(loss)
+            value = float(loss.detach())
+            running = value if running is None else 0.95 * running + 0.05 * value
             bar.set_postfix(loss=f"{running:.3f}", reg=f"{terms['reg']:.3f}", succ=f"{terms['success']:.3f}")
         metrics = progress_metrics(predict_table(model, val, store, text_table))
         history.append({"epoch": epoch + 1, "loss": running, **metrics.to_json()})
@@ -189,16 +178,15 @@ def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = Fa
             tqdm.write(f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
                        f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}")
         if metrics.mae < best:
-            best, best_epoch = metrics.mae, epoch + 1
-            save_checkpoint(out, model, text_table, **record, metrics={"val": metrics.to_json()},
-                            epoch=epoch + 1, history=history)
+            best, best_epoch, best_metrics = metrics.mae, epoch + 1, metrics.to_json()
+            best_state = {k: v.detach().clone() for k, v in model.head_state_dict().items()}
+        save_checkpoint(out, model, text_table, state=best_state, **record, metrics={"val": best_metrics},
+                        epoch=best_epoch, history=history)
         atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": rng.bit_generator.state,
-                     "epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "history": history,
-                     "fingerprint": fingerprint, "train_config": config.to_json()}, _resume_path(out))
-    from harnesswam.progress.checkpoint import load_checkpoint
-
-    best_val = load_checkpoint(out).record["metrics"]["val"]
-    return TrainResult(checkpoint=out, best_epoch=best_epoch, val=ProgressMetrics(**best_val),
+                     "epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "best_metrics": best_metrics,
+                     "best_state": best_state, "history": history, "fingerprint": fingerprint,
+                     "train_config": config.to_json()}, _resume_path(out))
+    return TrainResult(checkpoint=out, best_epoch=best_epoch, val=ProgressMetrics(**best_metrics),
                        seconds=time.time() - t0)
 
 

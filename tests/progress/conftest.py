@@ -1,0 +1,50 @@
+"""A tiny synthetic LeRobot v3 dataset with skill segments, written by the project's own writer."""
+
+import numpy as np
+import pytest
+
+SIZE = 32
+PROMPTS = ("pick up the red cube", "open the top drawer")
+
+
+def _frame(progress: float, prompt_id: int, wrist: bool) -> np.ndarray:
+    img = np.zeros((SIZE, SIZE, 3), np.uint8)
+    img[..., prompt_id] = 60  # background tint per skill
+    x = round(progress * (SIZE - 8))
+    if wrist:  # the wrist view sees a bar growing with progress
+        img[SIZE - 6:, : 4 + x] = 255
+    else:  # the agent view sees a square moving left to right
+        img[12:20, x:x + 8] = 255
+    return img
+
+
+def write_synthetic(root, episodes: int = 8, seed: int = 0):
+    """Episodes with two segments each: a 24-frame pick (success) and a 20-frame open that fails every third
+    episode (the square stops halfway and slides back); 3 idle frames between segments."""
+    from harnesswam.data.lerobot import LeRobotWriter, Segment
+
+    rng = np.random.default_rng(seed)
+    with LeRobotWriter(root, image_size=(SIZE, SIZE)) as writer:
+        for ep in range(episodes):
+            writer.begin_episode("synthetic task")
+            segments, t = [], 0
+            for k, (prompt, n) in enumerate(zip(PROMPTS, (24 + int(rng.integers(0, 5)), 20), strict=True)):
+                failed = k == 1 and ep % 3 == 2
+                curve = np.linspace(0, 1, n) if not failed else 0.5 - np.abs(np.linspace(-0.5, 0.5, n))
+                for p in curve:
+                    state = np.zeros(8, np.float32)
+                    writer.add_frame(_frame(p, k, False), _frame(p, k, True), state, state)
+                segments.append(Segment(prompt, t, t + n - 1, "missed_grasp" if failed else "success"))
+                t += n
+                for _ in range(3):
+                    writer.add_frame(_frame(0.0, 2, False), _frame(0.0, 2, True), np.zeros(8, np.float32),
+                                     np.zeros(8, np.float32))
+                    t += 1
+            writer.end_episode(segments)
+    return root
+
+
+@pytest.fixture(scope="session")
+def synthetic_dataset(tmp_path_factory):
+    pytest.importorskip("torch")
+    return write_synthetic(tmp_path_factory.mktemp("lerobot") / "synthetic")
