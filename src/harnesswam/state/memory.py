@@ -1,0 +1,304 @@
+"""Task memory M^task (paper eq. memory): node attempts, retries, variable bindings with history, plan revisions.
+
+`TaskMemory` is an append-only log. A node whose attempt succeeded is completed and takes no further attempt
+(`HistoryInvarianceError`, as in the task graph). Bindings are recorded with who bound them, when and on which
+evidence; the graph enforces which rebindings are allowed, the memory keeps every one. The evidence store
+M^evidence lives in `harnesswam.state.evidence` and is re-exported here.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from harnesswam.errors import UserError
+from harnesswam.state.evidence import EvidenceError, EvidenceMeta, EvidenceStore, EvidenceUnavailableError
+from harnesswam.state.graph import HistoryInvarianceError
+
+__all__ = [
+    "Attempt",
+    "AttemptOutcome",
+    "BindingRecord",
+    "EvidenceError",
+    "EvidenceMeta",
+    "EvidenceStore",
+    "EvidenceUnavailableError",
+    "MemoryFormatError",
+    "Revision",
+    "TaskMemory",
+]
+
+FORMAT = "harnesswam.memory/v1"
+
+
+class MemoryFormatError(UserError):
+    """A malformed memory record or memory file."""
+
+
+class AttemptOutcome(enum.StrEnum):
+    """How one execution attempt of a node ended."""
+
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One execution attempt of a node: when it ran, how it ended, and the evidence of the outcome."""
+
+    node: str
+    index: int  # 1 for the first attempt of this node
+    outcome: AttemptOutcome
+    start_step: int
+    end_step: int
+    failure: str | None = None  # failure kind for a failed attempt (e.g. "missed_grasp", "stall")
+    reason: str = ""  # the Task Manager's reason for the outcome
+    evidence: tuple[str, ...] = ()  # keyframe ids
+
+    def __post_init__(self) -> None:
+        _check_str(self.node, "attempt node")
+        object.__setattr__(self, "outcome", _enum(AttemptOutcome, self.outcome, f"attempt of {self.node!r}: outcome"))
+        for name in ("index", "start_step", "end_step"):
+            _check_step(getattr(self, name), f"attempt of {self.node!r}: {name}")
+        if self.index < 1 or self.end_step < self.start_step:
+            raise MemoryFormatError(f"attempt of {self.node!r}: index >= 1 and end_step >= start_step are required")
+        if self.failure is not None:
+            _check_str(self.failure, f"attempt of {self.node!r}: failure")
+        if self.outcome is AttemptOutcome.DONE and self.failure is not None:
+            raise MemoryFormatError(f"attempt of {self.node!r}: a successful attempt has no failure kind")
+        object.__setattr__(self, "evidence", _ids(self.evidence, f"attempt of {self.node!r}: evidence"))
+        _check_text(self.reason, f"attempt of {self.node!r}: reason")
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of this attempt."""
+        return {**_fields(self), "outcome": self.outcome.value, "evidence": list(self.evidence)}
+
+
+@dataclass(frozen=True)
+class BindingRecord:
+    """One binding event beta(variable) := entity (None unbinds), by whom, when, on which evidence."""
+
+    variable: str
+    entity: str | None
+    step: int
+    source: str  # who bound it: a node id, "initialize", "decision", ...
+    evidence: tuple[str, ...] = ()
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        _check_str(self.variable, "binding variable")
+        if self.entity is not None:
+            _check_str(self.entity, f"binding of {self.variable!r}: entity")
+        _check_step(self.step, f"binding of {self.variable!r}: step")
+        _check_str(self.source, f"binding of {self.variable!r}: source")
+        object.__setattr__(self, "evidence", _ids(self.evidence, f"binding of {self.variable!r}: evidence"))
+        _check_text(self.reason, f"binding of {self.variable!r}: reason")
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of this record."""
+        return {**_fields(self), "evidence": list(self.evidence)}
+
+
+@dataclass(frozen=True)
+class Revision:
+    """One plan revision: which pending nodes were replaced by which, when and why."""
+
+    index: int  # 1 for the first revision
+    reason: str
+    replaced: tuple[str, ...]  # ids of the pending nodes removed
+    added: tuple[str, ...]  # ids of the nodes added
+    step: int
+
+    def __post_init__(self) -> None:
+        _check_step(self.index, "revision index")
+        if self.index < 1:
+            raise MemoryFormatError(f"revision index must be >= 1, got {self.index}")
+        _check_text(self.reason, f"revision {self.index}: reason")
+        object.__setattr__(self, "replaced", _ids(self.replaced, f"revision {self.index}: replaced"))
+        object.__setattr__(self, "added", _ids(self.added, f"revision {self.index}: added"))
+        _check_step(self.step, f"revision {self.index}: step")
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of this revision."""
+        return {**_fields(self), "replaced": list(self.replaced), "added": list(self.added)}
+
+
+@dataclass
+class TaskMemory:
+    """M^task: attempts per node, binding history and revision history, all in recording order."""
+
+    _attempts: list[Attempt] = field(default_factory=list)
+    _bindings: list[BindingRecord] = field(default_factory=list)
+    _revisions: list[Revision] = field(default_factory=list)
+
+    def record_attempt(
+        self,
+        node: str,
+        outcome: AttemptOutcome | str,
+        start_step: int,
+        end_step: int,
+        failure: str | None = None,
+        reason: str = "",
+        evidence: Iterable[str] = (),
+    ) -> Attempt:
+        """Append the next attempt of `node`; a completed node takes no more attempts."""
+        previous = self.attempts(node)
+        if previous and previous[-1].outcome is AttemptOutcome.DONE:
+            raise HistoryInvarianceError(f"node {node!r} is completed; it cannot be attempted again")
+        if previous and start_step < previous[-1].end_step:
+            raise MemoryFormatError(
+                f"attempt {len(previous) + 1} of {node!r} starts at step {start_step}, before attempt "
+                f"{len(previous)} ended (step {previous[-1].end_step})"
+            )
+        attempt = Attempt(node, len(previous) + 1, outcome, start_step, end_step, failure, reason, tuple(evidence))
+        self._attempts.append(attempt)
+        return attempt
+
+    def attempts(self, node: str | None = None) -> tuple[Attempt, ...]:
+        """Attempts of one node (or all), in recording order."""
+        return tuple(a for a in self._attempts if node is None or a.node == node)
+
+    def attempt_count(self, node: str) -> int:
+        """How many times the node was attempted."""
+        return len(self.attempts(node))
+
+    def retries(self, node: str) -> int:
+        """Retry count: attempts after the first."""
+        return max(0, self.attempt_count(node) - 1)
+
+    def completed(self) -> tuple[str, ...]:
+        """Nodes whose attempt succeeded, in order of completion."""
+        return tuple(a.node for a in self._attempts if a.outcome is AttemptOutcome.DONE)
+
+    def failed(self) -> tuple[str, ...]:
+        """Nodes whose latest attempt failed, in order of that attempt."""
+        latest = {a.node: (i, a) for i, a in enumerate(self._attempts)}
+        return tuple(
+            a.node for _, a in sorted(latest.values(), key=lambda ia: ia[0]) if a.outcome is AttemptOutcome.FAILED
+        )
+
+    def record_binding(
+        self,
+        variable: str,
+        entity: str | None,
+        step: int,
+        source: str,
+        evidence: Iterable[str] = (),
+        reason: str = "",
+    ) -> BindingRecord:
+        """Append a binding event (entity None records an unbinding)."""
+        record = BindingRecord(variable, entity, step, source, tuple(evidence), reason)
+        self._bindings.append(record)
+        return record
+
+    def binding(self, variable: str) -> str | None:
+        """The entity the variable is currently bound to, or None."""
+        history = self.binding_history(variable)
+        return history[-1].entity if history else None
+
+    def bindings(self) -> dict[str, str]:
+        """The current bindings, in order of each variable's first binding."""
+        current: dict[str, str | None] = {}
+        for r in self._bindings:
+            current[r.variable] = r.entity
+        return {v: e for v, e in current.items() if e is not None}
+
+    def binding_history(self, variable: str) -> tuple[BindingRecord, ...]:
+        """Every binding event of the variable, oldest first."""
+        return tuple(r for r in self._bindings if r.variable == variable)
+
+    def record_revision(self, reason: str, replaced: Iterable[str], added: Iterable[str], step: int) -> Revision:
+        """Append a plan revision; its index is one more than the last."""
+        revision = Revision(len(self._revisions) + 1, reason, tuple(replaced), tuple(added), step)
+        self._revisions.append(revision)
+        return revision
+
+    def revisions(self) -> tuple[Revision, ...]:
+        """Plan revisions, oldest first."""
+        return tuple(self._revisions)
+
+    def to_json(self) -> dict[str, Any]:
+        """The lossless JSON form (`harnesswam.memory/v1`)."""
+        return {
+            "format": FORMAT,
+            "attempts": [a.to_json() for a in self._attempts],
+            "bindings": [b.to_json() for b in self._bindings],
+            "revisions": [r.to_json() for r in self._revisions],
+        }
+
+    @classmethod
+    def from_json(cls, data: Any) -> TaskMemory:
+        """Rebuild a memory written by `to_json`, re-checking every record."""
+        _check_keys(data, ("format", "attempts", "bindings", "revisions"), "memory")
+        if data["format"] != FORMAT:
+            raise MemoryFormatError(f"memory: format must be {FORMAT!r}, got {data['format']!r}")
+        memory = cls()
+        for i, a in enumerate(_list(data["attempts"], "memory: attempts")):
+            _check_keys(a, tuple(Attempt.__dataclass_fields__), f"memory: attempts[{i}]")
+            got = memory.record_attempt(
+                a["node"], a["outcome"], a["start_step"], a["end_step"], a["failure"], a["reason"], a["evidence"]
+            )
+            if got.index != a["index"]:
+                raise MemoryFormatError(
+                    f"memory: attempts[{i}] of {a['node']!r} has index {a['index']}, expected {got.index}"
+                )
+        for i, b in enumerate(_list(data["bindings"], "memory: bindings")):
+            _check_keys(b, tuple(BindingRecord.__dataclass_fields__), f"memory: bindings[{i}]")
+            memory.record_binding(b["variable"], b["entity"], b["step"], b["source"], b["evidence"], b["reason"])
+        for i, r in enumerate(_list(data["revisions"], "memory: revisions")):
+            _check_keys(r, tuple(Revision.__dataclass_fields__), f"memory: revisions[{i}]")
+            got = memory.record_revision(r["reason"], r["replaced"], r["added"], r["step"])
+            if got.index != r["index"]:
+                raise MemoryFormatError(f"memory: revisions[{i}] has index {r['index']}, expected {got.index}")
+        return memory
+
+
+def _fields(record: Any) -> dict[str, Any]:
+    return {name: getattr(record, name) for name in record.__dataclass_fields__}
+
+
+def _check_str(value: Any, what: str) -> None:
+    if not isinstance(value, str) or not value.strip():
+        raise MemoryFormatError(f"{what} must be a non-empty string, got {value!r}")
+
+
+def _check_text(value: Any, what: str) -> None:
+    if not isinstance(value, str):
+        raise MemoryFormatError(f"{what} must be a string, got {value!r}")
+
+
+def _check_step(value: Any, what: str) -> None:
+    if type(value) is not int or value < 0:
+        raise MemoryFormatError(f"{what} must be a non-negative integer, got {value!r}")
+
+
+def _ids(value: Any, what: str) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise MemoryFormatError(f"{what} must be a list of ids, got {value!r}")
+    for item in value:
+        _check_str(item, what)
+    return tuple(value)
+
+
+def _enum(cls: type[enum.StrEnum], value: Any, what: str) -> Any:
+    try:
+        return cls(value)
+    except (ValueError, TypeError):
+        raise MemoryFormatError(f"{what} must be one of {[m.value for m in cls]}, got {value!r}") from None
+
+
+def _check_keys(data: Any, keys: tuple[str, ...], where: str) -> None:
+    if not isinstance(data, Mapping):
+        raise MemoryFormatError(f"{where} must be a JSON object, got {type(data).__name__}")
+    unknown = [k for k in data if k not in keys]
+    missing = [k for k in keys if k not in data]
+    if unknown or missing:
+        raise MemoryFormatError(f"{where}: unknown key(s) {unknown}, missing key(s) {missing}; expected {list(keys)}")
+
+
+def _list(value: Any, where: str) -> list[Any]:
+    if not isinstance(value, list):
+        raise MemoryFormatError(f"{where} must be a list, got {type(value).__name__}")
+    return value

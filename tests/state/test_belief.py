@@ -1,0 +1,335 @@
+"""Scene belief: each epistemic semantic, evidence tracing, location exclusivity, scene JSON, JSON round trips."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from harnesswam.errors import UserError
+from harnesswam.state.belief import (
+    BeliefDelta,
+    BeliefError,
+    EpistemicStatus,
+    FactKey,
+    Outcome,
+    SceneBelief,
+    SceneFact,
+)
+
+OBS, INF, UNK = EpistemicStatus.OBSERVED, EpistemicStatus.INFERRED, EpistemicStatus.UNKNOWN
+
+
+def obs(s, p, o, v, step, *evidence, c=0.9):
+    return SceneFact(s, p, o, v, OBS, c, evidence or (f"k{step}",), step)
+
+
+def inf(s, p, o, v, step, *evidence, c=0.6):
+    return SceneFact(s, p, o, v, INF, c, evidence, step)
+
+
+def drawer_scene() -> SceneBelief:
+    b = SceneBelief()
+    for entity, etype in (("top_drawer", "drawer"), ("red_cube", "object"), ("plate", "plate"), ("button", "button")):
+        b.update(obs(entity, "type", None, etype, 0, "k0"))
+    b.update(obs("red_cube", "color", None, "red", 0, "k0"))
+    b.update(obs("red_cube", "shape", None, "cube", 0, "k0"))
+    return b
+
+
+# -- not observed is not observed false ----------------------------------------------------------------------------
+
+
+def test_occlusion_keeps_last_observed_facts():
+    b = drawer_scene()
+    b.update(obs("top_drawer", "open", None, True, 10, "k10"))
+    b.update(obs("red_cube", "in", "top_drawer", True, 10, "k10"))
+    b.update(obs("top_drawer", "open", None, False, 30, "k30"))  # the drawer is closed: the cube is out of view
+    assert b.mark_unobservable("red_cube", 30, ["k30"]) is Outcome.ACCEPTED
+    fact = b.get("red_cube", "in", "top_drawer")
+    assert fact.value is True and fact.status is OBS and fact.step == 10
+    assert b.explain(("red_cube", "in", "top_drawer")) == ("k10",)
+    assert b.value("red_cube", "visible") is False
+    assert b.get("red_cube", "color").value == "red"
+    scene = b.to_scene_json()
+    assert {"predicate": "in", "subject": "red_cube", "object": "top_drawer"} in scene["relations"]
+    assert scene["entities"]["red_cube"]["state"] == {"visible": False}
+
+
+def test_a_delta_with_unseen_entities_changes_only_their_visibility():
+    b = drawer_scene()
+    b.update(obs("red_cube", "on", "plate", True, 5))
+    before = {f.key: f for f in b.facts() if f.predicate != "visible"}
+    outcomes = b.apply(
+        BeliefDelta(
+            facts=(obs("button", "presses", None, 1, 20),), unseen=("red_cube", "plate"), step=20, evidence=("k20",)
+        )
+    )
+    assert outcomes == (Outcome.ACCEPTED,)
+    assert {f.key: f for f in b.facts() if f.predicate != "visible" and f.subject != "button"} == {
+        k: f for k, f in before.items() if f.subject != "button"
+    }
+    assert b.value("red_cube", "visible") is False and b.value("plate", "visible") is False
+    assert b.get("red_cube", "visible").evidence == ("k20",)
+
+
+def test_unknown_never_erases_a_known_value_but_invalidate_does():
+    b = drawer_scene()
+    b.update(obs("top_drawer", "open", None, True, 10))
+    unknown = SceneFact("top_drawer", "open", None, None, UNK, 0.0, (), 20)
+    assert b.update(unknown) is Outcome.REJECTED_UNKNOWN
+    assert b.value("top_drawer", "open") is True
+    assert b.rejected(("top_drawer", "open", None))[-1].fact == unknown
+    b.invalidate(("top_drawer", "open", None), 25, ["k25"])
+    assert b.get("top_drawer", "open").status is UNK and b.value("top_drawer", "open") is None
+    assert b.history(("top_drawer", "open", None))[-1].value is True
+    with pytest.raises(BeliefError, match="current fact is from step 25"):
+        b.invalidate(("top_drawer", "open", None), 3)
+
+
+# -- observation and inference --------------------------------------------------------------------------------------
+
+
+def test_a_direct_observation_supersedes_an_inference():
+    b = drawer_scene()
+    assert b.update(inf("red_cube", "in", "top_drawer", True, 12, "k5")) is Outcome.ACCEPTED
+    assert b.update(obs("red_cube", "in", "top_drawer", False, 12, "k12")) is Outcome.ACCEPTED
+    fact = b.get("red_cube", "in", "top_drawer")
+    assert fact.status is OBS and fact.value is False and b.explain(fact.key) == ("k12",)
+    assert b.history(fact.key) == (inf("red_cube", "in", "top_drawer", True, 12, "k5"),)
+
+
+@pytest.mark.parametrize(
+    ("inferred_step", "value", "outcome"),
+    [
+        (10, False, Outcome.REJECTED_WEAKER),  # same step as the observation, contradicting it
+        (10, True, Outcome.REJECTED_WEAKER),  # same step, agreeing: nothing new
+        (50, True, Outcome.REJECTED_WEAKER),  # newer but agreeing: the observation stays the support
+        (5, False, Outcome.REJECTED_STALE),  # older
+        (50, False, Outcome.ACCEPTED),  # newer and different: e.g. inferred closed after a close skill
+    ],
+)
+def test_an_inference_overrides_an_observation_only_from_a_newer_step(inferred_step, value, outcome):
+    b = drawer_scene()
+    b.update(obs("top_drawer", "open", None, True, 10, "k10"))
+    assert b.update(inf("top_drawer", "open", None, value, inferred_step, "k-close")) is outcome
+    current = b.get("top_drawer", "open")
+    if outcome is Outcome.ACCEPTED:
+        assert current.status is INF and current.value is value
+        assert b.history(current.key)[-1].status is OBS
+    else:
+        assert current == obs("top_drawer", "open", None, True, 10, "k10")
+        assert b.rejected(current.key)[-1].outcome is outcome
+
+
+# -- contradiction and history -----------------------------------------------------------------------------------
+
+
+def test_contradictory_observations_keep_the_newer_and_record_the_older():
+    b = drawer_scene()
+    first = obs("top_drawer", "open", None, True, 10, "k10")
+    second = obs("top_drawer", "open", None, False, 20, "k20")
+    b.update(first)
+    assert b.update(second) is Outcome.ACCEPTED
+    assert b.get("top_drawer", "open") == second
+    assert b.history(second.key) == (first,)
+    late = obs("top_drawer", "open", None, True, 15, "k15")  # arrives late, is older than the current one
+    assert b.update(late) is Outcome.REJECTED_STALE
+    assert b.get("top_drawer", "open") == second
+    assert b.rejected(second.key) == (b.rejected()[-1],) and b.rejected()[-1].fact == late
+    same_step = obs("top_drawer", "open", None, True, 20, "k20b")  # same step: the later report wins
+    assert b.update(same_step) is Outcome.ACCEPTED
+    assert b.history(second.key) == (first, second)
+
+
+def test_repeated_observations_accumulate_evidence():
+    b = drawer_scene()
+    b.update(obs("red_cube", "on", "plate", True, 10, "k10"))
+    b.update(obs("red_cube", "on", "plate", True, 20, "k20", "k20w"))
+    fact = b.get("red_cube", "on", "plate")
+    assert fact.step == 20 and b.explain(fact.key) == ("k10", "k20", "k20w")
+    b.update(obs("red_cube", "on", "plate", False, 30, "k30"))
+    assert b.explain(fact.key) == ("k30",)
+
+
+def test_every_fact_traces_to_its_evidence():
+    b = drawer_scene()
+    b.update(obs("red_cube", "in", "top_drawer", True, 10, "k10"))
+    b.update(obs("red_cube", "holding", None, True, 40, "k40"))
+    assert b.explain(("red_cube", "type", None)) == ("k0",)
+    assert b.explain(("red_cube", "holding", None)) == ("k40",)
+    # the displaced location is an inference grounded in the observation that displaced it
+    displaced = b.get("red_cube", "in", "top_drawer")
+    assert displaced.value is False and displaced.status is INF and b.explain(displaced.key) == ("k40",)
+    with pytest.raises(BeliefError, match="no fact"):
+        b.explain(("red_cube", "on", "plate"))
+    with pytest.raises(BeliefError, match="must cite at least one evidence id"):
+        SceneFact("red_cube", "on", "plate", True, OBS, 1.0, (), 3)
+
+
+# -- location exclusivity ------------------------------------------------------------------------------------------
+
+
+def test_an_object_is_at_one_place_and_the_arm_holds_one_object():
+    b = drawer_scene()
+    b.update(obs("blue_cube", "type", None, "object", 0))
+    b.update(obs("red_cube", "in", "top_drawer", True, 10))
+    b.update(obs("red_cube", "holding", None, True, 40))
+    assert b.to_scene_json()["holding"] == "red_cube" and b.to_scene_json()["relations"] == []
+    b.update(obs("red_cube", "on", "plate", True, 60))
+    assert b.value("red_cube", "holding") is False
+    b.update(obs("blue_cube", "holding", None, True, 70))
+    assert b.to_scene_json()["holding"] == "blue_cube"
+    assert b.to_scene_json()["relations"] == [{"predicate": "on", "subject": "red_cube", "object": "plate"}]
+    b.update(obs("red_cube", "holding", None, True, 80))
+    assert b.value("blue_cube", "holding") is False
+
+
+def test_exclusivity_never_overrides_an_observation_of_the_same_step():
+    b = drawer_scene()
+    b.update(obs("red_cube", "in", "top_drawer", True, 10))
+    b.update(obs("red_cube", "on", "plate", True, 10))  # a contradictory report within one observation
+    assert b.value("red_cube", "in", "top_drawer") is True
+    assert b.rejected(("red_cube", "in", "top_drawer"))[-1].outcome is Outcome.REJECTED_WEAKER
+
+
+# -- scene JSON ----------------------------------------------------------------------------------------------------
+
+
+def test_scene_json_shape():
+    b = drawer_scene()
+    b.update(obs("top_drawer", "open", None, False, 3))
+    b.update(obs("red_cube", "in", "top_drawer", True, 3))
+    b.update(SceneFact("bottom_drawer", "type", None, "drawer", INF, 0.5, (), 3))
+    scene = b.to_scene_json({"target_drawer": "top_drawer"})
+    assert scene == {
+        "format": "harnesswam.scene/v1",
+        "entities": {
+            "bottom_drawer": {"type": "drawer", "state": {"open": None}, "attributes": {}},
+            "button": {"type": "button", "state": {"presses": None}, "attributes": {}},
+            "plate": {"type": "plate", "state": {}, "attributes": {}},
+            "red_cube": {"type": "object", "state": {}, "attributes": {"color": "red", "shape": "cube"}},
+            "top_drawer": {"type": "drawer", "state": {"open": False}, "attributes": {}},
+        },
+        "relations": [{"predicate": "in", "subject": "red_cube", "object": "top_drawer"}],
+        "holding": None,
+        "bindings": {"target_drawer": "top_drawer"},
+    }
+    assert json.loads(json.dumps(scene)) == scene
+
+
+def test_scene_json_gives_null_for_an_untyped_entity():
+    b = SceneBelief()
+    b.update(obs("mystery", "color", None, "green", 1))
+    assert b.to_scene_json()["entities"] == {"mystery": {"type": None, "state": {}, "attributes": {"color": "green"}}}
+
+
+# -- queries, validation, JSON -------------------------------------------------------------------------------------
+
+
+def test_queries():
+    b = drawer_scene()
+    b.update(obs("red_cube", "in", "top_drawer", True, 10))
+    assert [f.predicate for f in b.query(subject="red_cube")] == ["color", "in", "shape", "type"]
+    assert [f.subject for f in b.query(predicate="type")] == ["button", "plate", "red_cube", "top_drawer"]
+    assert [f.key for f in b.about("top_drawer")] == [
+        FactKey("red_cube", "in", "top_drawer"),
+        FactKey("top_drawer", "type", None),
+    ]
+    assert b.entities() == ("button", "plate", "red_cube", "top_drawer")
+    assert str(FactKey("red_cube", "in", "top_drawer")) == "in(red_cube, top_drawer)"
+    assert b.get("nothing", "here") is None and b.value("nothing", "here") is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"value": None}, "null exactly when the status is unknown"),
+        ({"confidence": 1.5}, "confidence must be a number in [0, 1]"),
+        ({"confidence": True}, "confidence must be a number"),
+        ({"value": float("nan")}, "finite float"),
+        ({"value": [1]}, "value must be"),
+        ({"status": "guessed"}, "status must be one of"),
+        ({"step": -1}, "step must be a non-negative integer"),
+        ({"subject": ""}, "subject must be a non-empty string"),
+        ({"evidence": "k1"}, "evidence must be a list"),
+    ],
+)
+def test_malformed_facts_are_refused(kwargs, fragment):
+    fields = {
+        "subject": "a",
+        "predicate": "open",
+        "object": None,
+        "value": True,
+        "status": "observed",
+        "confidence": 1.0,
+        "evidence": ("k1",),
+        "step": 0,
+    } | kwargs
+    with pytest.raises(BeliefError) as info:
+        SceneFact(**fields)
+    assert fragment in str(info.value) and isinstance(info.value, UserError)
+
+
+def test_json_round_trip_and_strict_reading():
+    b = drawer_scene()
+    b.update(obs("red_cube", "in", "top_drawer", True, 10))
+    b.update(obs("red_cube", "holding", None, True, 40))
+    b.update(obs("red_cube", "in", "top_drawer", True, 5))  # rejected stale
+    data = json.loads(json.dumps(b.to_json()))
+    back = SceneBelief.from_json(data)
+    assert back == b and back.to_json() == b.to_json() and back.to_scene_json() == b.to_scene_json()
+    data["facts"][0]["extra"] = 1
+    with pytest.raises(BeliefError, match=r"unknown key\(s\) \['extra'\]"):
+        SceneBelief.from_json(data)
+    with pytest.raises(BeliefError, match="format"):
+        SceneBelief.from_json({**b.to_json(), "format": "x"})
+    delta = BeliefDelta((obs("a", "open", None, True, 1),), ("b",), 1, ("k1",), 0.8)
+    assert BeliefDelta.from_json(json.loads(json.dumps(delta.to_json()))) == delta
+
+
+ENTITIES = ["red_cube", "blue_cube", "top_drawer", "plate"]
+facts_strategy = st.builds(
+    lambda s, p, o, v, status, c, ev, step: SceneFact(
+        s,
+        p,
+        o if p in ("in", "on") else None,
+        None if status is UNK else v,
+        status,
+        c,
+        ev if ev or status is not OBS else ("k0",),
+        step,
+    ),
+    st.sampled_from(ENTITIES),
+    st.sampled_from(["in", "on", "holding", "open", "visible", "color"]),
+    st.sampled_from(ENTITIES),
+    st.one_of(st.booleans(), st.integers(-3, 3), st.sampled_from(["red", "blue"]), st.floats(0, 1)),
+    st.sampled_from(list(EpistemicStatus)),
+    st.floats(0, 1),
+    st.lists(st.sampled_from(["k0", "k1", "k2"]), max_size=2).map(tuple),
+    st.integers(0, 20),
+)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(facts_strategy, max_size=30))
+def test_random_updates_round_trip_and_keep_invariants(facts):
+    b = SceneBelief()
+    for fact in facts:
+        before = b.get(*fact.key)
+        outcome = b.update(fact)
+        after = b.get(*fact.key)
+        if outcome is not Outcome.ACCEPTED:
+            assert after == before  # a rejected fact never changes its key
+        if before is not None and before.status is OBS and fact.status is not OBS:
+            assert after.status is not UNK  # nothing but an observation or invalidate erases an observation
+    back = SceneBelief.from_json(json.loads(json.dumps(b.to_json())))
+    assert back == b
+    for f in b.facts():
+        steps = [h.step for h in b.history(f.key)] + [f.step]
+        assert steps == sorted(steps)  # a key's facts only move forward in time
+    for f in b.facts():
+        if f.status is OBS:
+            assert b.explain(f.key)
