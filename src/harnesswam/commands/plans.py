@@ -1,7 +1,117 @@
-"""CLI commands of this area (filled in by its issue)."""
+"""Plan commands: `compile` (the projection), `schema` (the published JSON Schemas), `demo` (an example)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
 
 import typer
+
+from harnesswam.errors import UserError
+
+EXIT_INFEASIBLE = 3
+EXAMPLES_DIR = Path(__file__).resolve().parents[3] / "examples" / "plans"
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
+    app.command("compile", help="Project a raw plan onto a WAM's executable space (exit 0 executable, "
+                "3 infeasible, 2 invalid input).")(compile_command)
+    app.command("schema", help="Print the JSON Schema of a format: plan, scene, compiled or decision.")(schema_command)
+    app.command("demo", help="Compile an example plan against its scene and print the result.")(demo_command)
+    app.command("diagnose", help="Plan-level diagnostics of a plan against a reference decomposition.")(
+        diagnose_command)
+
+
+def compile_command(
+    plan: Annotated[Path, typer.Argument(help="raw plan JSON (harnesswam.plan/v1)")],
+    scene: Annotated[Path, typer.Option("--scene", help="scene state JSON (harnesswam.scene/v1)")],
+    capabilities: Annotated[Path | None, typer.Option("--capabilities", help="capability profile JSON")] = None,
+) -> None:
+    """Print the compiled plan, or the infeasible verdict, as JSON."""
+    from harnesswam.skills.compiler import compile_plan
+    from harnesswam.skills.scene import SceneState, read_json
+
+    profile = _profile(capabilities)
+    state = SceneState.load(scene)
+    result = compile_plan(read_json(plan, "plan"), state, profile)
+    if not result.executable and result.invalid_input:
+        first = result.violations[0]
+        more = f" (and {len(result.violations) - 1} more)" if len(result.violations) > 1 else ""
+        raise UserError(f"{plan}: invalid plan: {first.code.value}: {first.message}{more}")
+    print(json.dumps(result.to_json(), indent=2))
+    if not result.executable:
+        raise typer.Exit(EXIT_INFEASIBLE)
+
+
+def schema_command(name: Annotated[str, typer.Argument(help="plan | scene | compiled | decision")]) -> None:
+    """Print one JSON Schema."""
+    from harnesswam.skills.schema import json_schema
+
+    print(json.dumps(json_schema(name), indent=2))
+
+
+def demo_command(
+    example: Annotated[str, typer.Option("--example", help="name of a plan in examples/plans/")] = "drawer_to_plate",
+) -> None:
+    """Compile `examples/plans/<example>.json` against `<example>.scene.json`: a summary, then the JSON."""
+    from harnesswam.skills.compiler import compile_plan
+    from harnesswam.skills.scene import SceneState, read_json
+
+    plan_path, scene_path = _example_paths(example)
+    plan = read_json(plan_path, "plan")
+    result = compile_plan(plan, SceneState.load(scene_path))
+    print(f"instruction: {plan.get('instruction', '')}")
+    print(f"raw plan: {len(plan.get('nodes', []))} node(s), ops {[n.get('op') for n in plan.get('nodes', [])]}")
+    for line in summary(result):
+        print(line)
+    print(json.dumps(result.to_json(), indent=2))
+    if not result.executable:
+        raise typer.Exit(EXIT_INFEASIBLE)
+
+
+def diagnose_command(
+    plan: Annotated[Path, typer.Argument(help="raw plan JSON")],
+    reference: Annotated[Path, typer.Option("--reference", help="reference decomposition (raw-plan JSON)")],
+    scene: Annotated[Path, typer.Option("--scene", help="scene state JSON")],
+    capabilities: Annotated[Path | None, typer.Option("--capabilities", help="capability profile JSON")] = None,
+) -> None:
+    """Print syntax, dependency, binding and executability scores at the three stages as JSON."""
+    from harnesswam.eval.diagnostics import diagnose
+    from harnesswam.skills.scene import SceneState, read_json
+
+    result = diagnose(read_json(plan, "plan"), read_json(reference, "reference"), SceneState.load(scene),
+                      _profile(capabilities))
+    print(json.dumps(result.to_json(), indent=2))
+
+
+def summary(result: Any) -> list[str]:
+    """Readable lines describing a compile result."""
+    if not result.executable:
+        return ["verdict: INFEASIBLE", *(f"  violation {v.code.value} at {v.node}: {v.message}"
+                                         for v in result.violations)]
+    lines = [f"verdict: EXECUTABLE ({len(result.nodes)} node(s) for profile {result.profile!r})"]
+    for n in result.nodes:
+        shown = n.prompt if n.prompt is not None else f"<{n.kind} {n.op} {dict(n.args)}>"
+        lines.append(f"  {n.id:<14} {shown}  [deps {list(n.deps)}; {n.origin}]")
+    lines += [f"  repair {r.kind.value} at {r.node}: {r.message}" for r in result.repairs]
+    lines += [f"  assumption at {a.node}: {a.message}" for a in result.assumptions]
+    return lines
+
+
+def _profile(path: Path | None) -> Any:
+    from harnesswam.skills.capabilities import CapabilityProfile
+
+    return CapabilityProfile.load(path) if path is not None else CapabilityProfile.scripted_tabletop()
+
+
+def _example_paths(example: str) -> tuple[Path, Path]:
+    base = EXAMPLES_DIR
+    if not base.is_dir():
+        raise UserError(f"the examples directory {base} is missing (run from a source checkout)")
+    plan_path, scene_path = base / f"{example}.json", base / f"{example}.scene.json"
+    if not plan_path.is_file() or not scene_path.is_file():
+        names = sorted(p.stem for p in base.glob("*.json") if not p.name.endswith(".scene.json"))
+        raise UserError(f"no example {example!r} in {base}; available: {names}")
+    return plan_path, scene_path

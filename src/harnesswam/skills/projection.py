@@ -1,0 +1,298 @@
+"""Stage 4 of the projection: symbolic simulation in execution order, safe repairs and canonical prompts.
+
+Nodes run in the order the runtime runs them: repeatedly the first pending node (in plan order) whose
+dependencies are done. Each motor node first gets the repairs it admits (drop a no-op open/close; insert
+``open(d)`` before reaching into a closed drawer with a free gripper; insert ``pick(x)`` before a step that needs
+x held while the gripper is free), then every precondition (the primitive's and the node's own) is evaluated:
+false is a violation and stops the simulation; unknown is recorded as an assumption; true relies on the node
+that last set the fact, and a missing edge from that node is added (``insert_dependency``). Then the effects
+apply; a declared effect that is false afterwards is an ``effect_conflict``. Cognitive nodes do not change the
+world (their effects are belief updates); their preconditions are checked like any other.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Mapping
+from typing import Any
+
+from harnesswam.skills.capabilities import CapabilityProfile, display_name
+from harnesswam.skills.conditions import Literal
+from harnesswam.skills.normalize import Work, unique_id
+from harnesswam.skills.ontology import EntityType, ontology, relation_for
+from harnesswam.skills.results import (
+    Assumption,
+    CompiledNode,
+    CompiledPlan,
+    Infeasible,
+    Repair,
+    RepairKind,
+    Violation,
+    ViolationCode,
+)
+from harnesswam.skills.scene import SceneState
+from harnesswam.skills.schema import PlanModel
+from harnesswam.skills.world import World
+
+V, R = ViolationCode, RepairKind
+_HOLDING_PREDICATES = frozenset({"holding", "free_gripper"})
+
+
+class _Stop(Exception):
+    """Raised inside the simulation when a node's preconditions fail."""
+
+
+def project(model: PlanModel, works: list[Work], repairs: list[Repair], scene: SceneState,
+            profile: CapabilityProfile, fixed: Mapping[str, Any], binders: Mapping[str, set[str]]
+            ) -> CompiledPlan | Infeasible:
+    """Simulate the normalized works and build the compiled plan, or the verdict of the first failure."""
+    var_types = {v.name: EntityType(v.type) for v in model.variables}
+    bound = {k: v for k, v in scene.bound().items() if k in var_types}
+    world = World.from_scene(scene, {k: t for k, t in var_types.items() if k not in bound})
+    sim = _Sim(world, profile, bound, works, fixed, binders, repairs)
+    try:
+        sim.run()
+    except _Stop:
+        return Infeasible(tuple(sim.violations), model.instruction, profile.name)
+    nodes = tuple(_compiled(w) for w in sorted(sim.works.values(), key=lambda w: w.pos) if w.id not in sim.dropped)
+    variables = tuple({"name": v.name, "type": v.type, "description": v.description} for v in model.variables)
+    return CompiledPlan(model.instruction, profile.name, variables, nodes, tuple(sim.repairs),
+                        tuple(sim.assumptions))
+
+
+def _compiled(w: Work) -> CompiledNode:
+    return CompiledNode(id=w.id, op=w.op, args=dict(w.args), deps=tuple(w.deps), kind=w.kind,
+                        pre=tuple(str(x) for x in w.pre), eff=tuple(str(x) for x in w.eff), term=w.term,
+                        rec=w.rec, required=w.required, prompt=w.prompt, budget=w.budget, origin=w.origin)
+
+
+class _Sim:
+    def __init__(self, world: World, profile: CapabilityProfile, bound: Mapping[str, str], works: list[Work],
+                 fixed: Mapping[str, Any], binders: Mapping[str, set[str]], repairs: list[Repair]) -> None:
+        self.world, self.profile, self.bound, self.fixed = world, profile, dict(bound), fixed
+        self.subst = {f"?{k}": v for k, v in bound.items()}
+        self.works: dict[str, Work] = {w.id: w for w in works}
+        self.ids = set(self.works) | set(fixed)
+        self.external_binds = set().union(*binders.values()) if binders else set()
+        self.repairs, self.violations = list(repairs), []
+        self.assumptions: list[Assumption] = []
+        self.dropped: dict[str, list[str]] = {}
+        self.topo: dict[str, int] = {}
+        self.binds_above: dict[str, frozenset[str]] = {}
+
+    # -- order ----------------------------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        indeg = {w.id: 0 for w in self.works.values()}
+        dependents: dict[str, list[str]] = {nid: [] for nid in indeg}
+        for w in self.works.values():
+            for d in w.deps:
+                if d in indeg:
+                    indeg[w.id] += 1
+                    dependents[d].append(w.id)
+        heap = [(w.pos, w.id) for w in self.works.values() if indeg[w.id] == 0]
+        heapq.heapify(heap)
+        while heap:
+            _, nid = heapq.heappop(heap)
+            self.step(self.works[nid], allow_repairs=True)
+            for m in dependents[nid]:
+                indeg[m] -= 1
+                if indeg[m] == 0:
+                    heapq.heappush(heap, (self.works[m].pos, m))
+
+    # -- one node -------------------------------------------------------------------------------------------------
+
+    def step(self, w: Work, allow_repairs: bool) -> None:
+        try:
+            self._step(w, allow_repairs)
+        finally:
+            self.topo[w.id] = len(self.topo)  # after any nodes inserted before w, which are its ancestors
+
+    def _step(self, w: Work, allow_repairs: bool) -> None:
+        w.deps = self._redirect(w.deps)
+        above: set[str] = set(self.external_binds)
+        for d in w.deps:
+            above |= self.binds_above.get(d, frozenset())
+            dw = self.works.get(d)
+            if dw is not None and dw.kind == "cognitive" and _binds(dw.op):
+                above |= {a[1:] for a in dw.args.values() if a.startswith("?")}
+        self.binds_above[w.id] = frozenset(above)
+        if w.kind == "cognitive":
+            self._check(w, [x.substitute(self.subst) for x in w.pre])
+            return
+        self._check_variables(w, above)
+        args = {k: self.subst.get(v, v) for k, v in w.args.items()}
+        prim = ontology().primitives[w.op]
+        if allow_repairs and self._noop(w, args):
+            return
+        if allow_repairs:
+            self._insert_missing(w, args)
+        pre = [x.substitute(args) for x in prim.pre] + [x.substitute(self.subst) for x in w.pre]
+        self._check(w, pre)
+        for lit in prim.eff:
+            self.world.apply(lit.substitute(args), w.id)
+        self._declared_effects(w)
+        w.prompt = self._prompt(w, args)
+        if not w.term:
+            relation = relation_for(self.world.types[args["target"]]) if "target" in args and \
+                not args["target"].startswith("?") else None
+            w.term = _fill(prim.term, {**w.args, "relation": relation or "at"})
+        if not w.rec:
+            w.rec = prim.rec
+
+    def _redirect(self, deps: list[str]) -> list[str]:
+        out: list[str] = []
+        for d in deps:
+            for x in self.dropped.get(d, [d]):
+                if x not in out:
+                    out.append(x)
+        return out
+
+    def _check_variables(self, w: Work, above: set[str]) -> None:
+        for role, value in w.args.items():
+            var = value[1:] if value.startswith("?") else None
+            if var is not None and var not in self.bound and var not in above:
+                self._fail(V.UNBOUND_VARIABLE, w, f"{w.op}.{role} uses {value}, which the scene does not bind and "
+                           "no earlier cognitive node (observe, search, bind) on which it depends mentions")
+
+    def _check(self, w: Work, pre: list[Literal]) -> None:
+        failed = []
+        for lit in pre:
+            value = self.world.evaluate(lit)
+            if value is False:
+                code = V.HOLDING_CONFLICT if lit.predicate in _HOLDING_PREDICATES else V.PRECONDITION_VIOLATED
+                failed.append(Violation(code, w.id, f"{w.op}({_show(w.args)}) needs {lit}, but {self._why(lit)}"))
+            elif value is None:
+                self.assumptions.append(Assumption(w.id, str(lit), f"{lit} is unknown in the scene state; assumed "
+                                                   "to hold"))
+            else:
+                self._depend(w, lit)
+        if failed:
+            self.violations.extend(failed)
+            raise _Stop
+
+    def _depend(self, w: Work, lit: Literal) -> None:
+        for key in self.world.keys(lit):
+            src = self.world.provenance.get(key)
+            if src is None or src == w.id or src in w.deps or self._is_ancestor(src, w):
+                continue
+            w.deps.append(src)
+            self.repairs.append(Repair(R.INSERT_DEPENDENCY, w.id, f"{w.id} needs {lit}, which {src} establishes; "
+                                       f"added the edge {src} -> {w.id}"))
+
+    def _is_ancestor(self, a: str, w: Work) -> bool:
+        floor, seen, stack = self.topo.get(a, -1), set(), list(w.deps)
+        while stack:
+            d = stack.pop()
+            if d == a:
+                return True
+            if d in seen or d not in self.works or self.topo.get(d, -1) < floor:
+                continue
+            seen.add(d)
+            stack.extend(self.works[d].deps)
+        return False
+
+    def _declared_effects(self, w: Work) -> None:
+        for lit in w.eff:
+            lit = lit.substitute(self.subst)
+            if self.world.evaluate(lit) is False:
+                self._fail(V.EFFECT_CONFLICT, w, f"{w.op}({_show(w.args)}) is declared to make {lit} true, but "
+                           f"after it {self._why(lit)}")
+            self.world.apply(lit, w.id)
+
+    def _fail(self, code: ViolationCode, w: Work, message: str) -> None:
+        self.violations.append(Violation(code, w.id, message))
+        raise _Stop
+
+    # -- repairs --------------------------------------------------------------------------------------------------
+
+    def _noop(self, w: Work, args: Mapping[str, str]) -> bool:
+        if w.op not in ("open", "close") or w.eff or args["target"].startswith("?"):
+            return False
+        state = self.world.opened.get(args["target"])
+        if state is None or state != (w.op == "open"):
+            return False
+        self.dropped[w.id] = list(w.deps)
+        word = "open" if state else "closed"
+        self.repairs.append(Repair(R.DROP_NOOP, w.id, f"{w.op}({args['target']}) dropped: it is already {word}"))
+        return True
+
+    def _insert_missing(self, w: Work, args: Mapping[str, str]) -> None:
+        prim = ontology().primitives[w.op]
+        needs_held = any(x.predicate == "holding" and not x.negated and x.args == ("object",) for x in prim.pre)
+        obj = args.get("object")
+        if needs_held and obj and self.world.evaluate(Literal("holding", (obj,))) is False:
+            if self.world.holding is None and self.profile.supports("pick") and w.op != "pick":
+                self._insert_open_for(w, obj)
+                if "target" in args:
+                    self._insert_open_for(w, args["target"])
+                if self.world.accessible(obj) is not False:
+                    self._insert(w, "pick", {"object": obj}, R.INSERT_PICK, f"{w.op} needs {obj} held")
+            return
+        for x in prim.pre:
+            if x.predicate == "accessible" and not x.negated and self.world.holding is None:
+                self._insert_open_for(w, args[x.args[0]])
+
+    def _insert_open_for(self, w: Work, entity: str) -> None:
+        drawer = self.world.blocking_drawer(entity)
+        if drawer is not None and self.profile.supports("open") and not (w.op == "close" and entity == drawer):
+            self._insert(w, "open", {"target": drawer}, R.INSERT_OPEN, f"{entity} is inside the closed {drawer}"
+                         if entity != drawer else f"{drawer} is closed")
+
+    def _insert(self, w: Work, op: str, args: dict[str, str], kind: RepairKind, why: str) -> None:
+        slot = sum(1 for x in self.works.values() if x.pos[:2] == w.pos[:2] and x.pos[2] < 0)
+        new = Work(unique_id(f"{w.id}.{op}", self.ids), op, "motor", args, list(w.deps), required=w.required,
+                   origin=f"repair:{kind.value}", pos=(w.pos[0], w.pos[1], -100 + slot))
+        self.works[new.id] = new
+        self.step(new, allow_repairs=False)
+        w.deps.append(new.id)
+        self.repairs.append(Repair(kind, new.id, f"inserted {op}({_show(args)}) before {w.id}: {why}"))
+
+    # -- rendering ------------------------------------------------------------------------------------------------
+
+    def _prompt(self, w: Work, args: Mapping[str, str]) -> str | None:
+        if any(v.startswith("?") for v in args.values()):
+            return None
+        cap = self.profile.primitives[w.op]
+        values = dict(args)
+        if "relation" in cap.roles:
+            values["relation"] = relation_for(self.world.types[args["target"]]) or "on"
+        return self.profile.render_prompt(w.op, values)
+
+    def _why(self, lit: Literal) -> str:
+        world, a = self.world, lit.args
+        match lit.predicate:
+            case "holding" | "free_gripper":
+                return f"the gripper holds {world.holding}" if world.holding else "the gripper is empty"
+            case "open" | "closed" if a[0] in world.opened:
+                return f"{a[0]} is {'open' if world.opened[a[0]] else 'closed'}"
+            case "open" | "closed":
+                return f"{a[0]} is not openable"
+            case "accessible":
+                blocker = world.blocking_drawer(a[0])
+                return f"{a[0]} is inside the closed {blocker}" if blocker and blocker != a[0] else \
+                    f"{a[0]} is closed"
+            case "count":
+                return f"{a[0]} has been pressed {world.presses.get(a[0])} time(s)"
+            case "in" | "on" | "at":
+                loc = world.location.get(a[0])
+                where = "held" if world.holding == a[0] else (f"{loc[0]} {loc[1]}" if loc else "elsewhere")
+                return f"{a[0]} is {where}"
+        return f"{lit} is false in the simulated state"
+
+
+def _binds(op: str) -> bool:
+    cog = ontology().cognitive.get(op)
+    return cog is not None and cog.binds
+
+
+def _show(args: Mapping[str, str]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in sorted(args.items()))
+
+
+def _fill(template: str, args: Mapping[str, str]) -> str:
+    text = template
+    for role, value in args.items():
+        shown = value if value.startswith("?") or role == "relation" else display_name(value)
+        text = text.replace("{" + role + "}", shown)
+    return text

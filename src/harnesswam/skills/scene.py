@@ -1,0 +1,161 @@
+"""The scene state (`harnesswam.scene/v1`) a plan is checked against: entities, relations, holding, bindings.
+
+State values are bool / int / str, or null meaning *unknown*. Allowed state keys: ``open`` (drawers),
+``presses`` (buttons), ``visible`` (any entity). ``holding: null`` means the gripper is empty. A relation
+``in``/``on`` is what is believed true; an object with no relation has an unknown location.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from pydantic import ValidationError
+
+from harnesswam.errors import UserError
+from harnesswam.skills.ontology import EntityType, relation_for
+from harnesswam.skills.schema import SCENE_FORMAT, SceneModel, first_error
+
+StateValue = bool | int | str | None
+STATE_KEYS: Mapping[str, frozenset[EntityType] | None] = MappingProxyType(
+    {"open": frozenset({EntityType.DRAWER}), "presses": frozenset({EntityType.BUTTON}), "visible": None}
+)
+_STATE_TYPES = {"open": bool, "presses": int, "visible": bool}
+
+
+@dataclass(frozen=True)
+class Entity:
+    """One scene entity."""
+
+    id: str
+    type: EntityType
+    state: Mapping[str, StateValue] = field(default_factory=dict)
+    attributes: Mapping[str, StateValue] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        """Display name: the id with underscores as spaces."""
+        return self.id.replace("_", " ")
+
+
+@dataclass(frozen=True)
+class Relation:
+    """``predicate(subject, object)`` believed true; predicate is "in" or "on"."""
+
+    predicate: str
+    subject: str
+    object: str
+
+
+@dataclass(frozen=True)
+class SceneState:
+    """What the compiler checks a plan against."""
+
+    entities: Mapping[str, Entity]
+    relations: tuple[Relation, ...] = ()
+    holding: str | None = None  # the object in the gripper; None: the gripper is empty
+    bindings: Mapping[str, str | None] = field(default_factory=dict)  # variable -> entity (None: unbound)
+
+    def entity(self, entity_id: str) -> Entity | None:
+        return self.entities.get(entity_id)
+
+    def of_type(self, entity_type: EntityType) -> tuple[str, ...]:
+        return tuple(e.id for e in self.entities.values() if e.type is entity_type)
+
+    def bound(self) -> dict[str, str]:
+        """Bindings that name an entity."""
+        return {k: v for k, v in self.bindings.items() if v is not None}
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": SCENE_FORMAT,
+            "entities": {e.id: {"type": e.type.value, "state": dict(e.state), "attributes": dict(e.attributes)}
+                         for e in self.entities.values()},
+            "relations": [{"predicate": r.predicate, "subject": r.subject, "object": r.object}
+                          for r in self.relations],
+            "holding": self.holding,
+            "bindings": dict(self.bindings),
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = "scene") -> SceneState:
+        """Validate a scene document; every error is a UserError naming the path."""
+        try:
+            model = SceneModel.model_validate(data)
+        except ValidationError as exc:
+            raise UserError(f"{source}: {first_error(exc)}") from None
+        entities = {}
+        for eid, em in model.entities.items():
+            etype = EntityType(em.type)
+            for key, value in em.state.items():
+                _check_state(source, eid, etype, key, value)
+            entities[eid] = Entity(eid, etype, MappingProxyType(dict(em.state)), MappingProxyType(dict(em.attributes)))
+        relations, located = [], {}
+        for i, rm in enumerate(model.relations):
+            for part in ("subject", "object"):
+                if getattr(rm, part) not in entities:
+                    raise UserError(f"{source}: relations[{i}].{part}: unknown entity {getattr(rm, part)!r}")
+            _check_relation(source, i, rm.predicate, entities[rm.subject], entities[rm.object])
+            if rm.subject in located:
+                raise UserError(f"{source}: relations[{i}]: {rm.subject!r} is already {located[rm.subject]}")
+            located[rm.subject] = f"{rm.predicate} {rm.object!r}"
+            relations.append(Relation(rm.predicate, rm.subject, rm.object))
+        if model.holding is not None and model.holding in located:
+            raise UserError(f"{source}: holding: {model.holding!r} is held but also {located[model.holding]}")
+        if model.holding is not None and (model.holding not in entities
+                                          or entities[model.holding].type is not EntityType.OBJECT):
+            raise UserError(f"{source}: holding: {model.holding!r} is not an object of the scene")
+        for var, ent in model.bindings.items():
+            if ent is not None and ent not in entities:
+                raise UserError(f"{source}: bindings.{var}: unknown entity {ent!r}")
+        return cls(MappingProxyType(entities), tuple(relations), model.holding, MappingProxyType(dict(model.bindings)))
+
+    @classmethod
+    def load(cls, path: str | Path) -> SceneState:
+        """Read a scene file."""
+        return cls.from_json(read_json(path, "scene"), source=str(path))
+
+
+def read_json(path: str | Path, what: str) -> Any:
+    """Read a JSON file; missing files, bad encodings, bad JSON and absurd nesting become UserErrors."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{what} file not found: {p}") from None
+    except IsADirectoryError:
+        raise UserError(f"{what} file {p} is a directory") from None
+    except UnicodeDecodeError as exc:
+        raise UserError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{p}: not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})") from None
+    except RecursionError:
+        raise UserError(f"{p}: JSON nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer with more digits than Python converts
+        raise UserError(f"{p}: unreadable JSON value ({exc})") from None
+
+
+def _check_state(source: str, eid: str, etype: EntityType, key: str, value: StateValue) -> None:
+    where = f"{source}: entities.{eid}.state.{key}"
+    if key not in STATE_KEYS:
+        raise UserError(f"{where}: unknown state key; allowed: {sorted(STATE_KEYS)}")
+    allowed = STATE_KEYS[key]
+    if allowed is not None and etype not in allowed:
+        raise UserError(f"{where}: a {etype.value} has no {key!r} state")
+    want = _STATE_TYPES[key]
+    if value is not None and (type(value) is not want or (key == "presses" and value < 0)):
+        raise UserError(f"{where}: must be {'a count >= 0' if want is int else want.__name__} or null, got {value!r}")
+
+
+def _check_relation(source: str, i: int, predicate: str, subject: Entity, obj: Entity) -> None:
+    if subject.type is not EntityType.OBJECT:
+        raise UserError(f"{source}: relations[{i}]: only objects are in or on something, not {subject.id!r}")
+    if subject.id == obj.id:
+        raise UserError(f"{source}: relations[{i}]: {subject.id!r} cannot be {predicate} itself")
+    if relation_for(obj.type) != predicate:
+        raise UserError(f"{source}: relations[{i}]: a {obj.type.value} takes {relation_for(obj.type)!r}, "
+                        f"not {predicate!r}")

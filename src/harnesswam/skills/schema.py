@@ -1,0 +1,239 @@
+"""Pydantic models of the interchange formats: the one source of truth for validation and the JSON Schemas.
+
+`json_schema(name)` gives the draft 2020-12 schema of ``plan``, ``scene``, ``compiled`` or ``decision``
+(`harnesswam schema <name>` prints it; docs/schemas/ holds copies that a test keeps in sync). `validate_plan`
+and `validate_scene` check a JSON-like value and return the model or the first error with its JSON path.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+from typing import Literal as L
+
+from pydantic import BaseModel, ConfigDict, Field, RootModel, StringConstraints, ValidationError, model_validator
+
+from harnesswam.skills.ontology import EntityType
+from harnesswam.skills.results import COMPILED_FORMAT, RepairKind, ViolationCode
+from harnesswam.types import DecisionKind, Outcome
+
+PLAN_FORMAT = "harnesswam.plan/v1"
+SCENE_FORMAT = "harnesswam.scene/v1"
+DECISION_FORMAT = "harnesswam.decision/v1"
+MAX_NODES = 100_000
+SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+NodeId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:/\-]*$", max_length=128)]
+VarName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)]
+EntityId = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$", max_length=64)]
+Role = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$", max_length=64)]
+ArgValue = Annotated[str, StringConstraints(pattern=r"^(\?[A-Za-z_][A-Za-z0-9_]*|[^?\s][\s\S]*)$", max_length=200)]
+Text = Annotated[str, StringConstraints(max_length=10_000)]
+Condition = Annotated[str, StringConstraints(pattern=r"\S", max_length=500)]
+Op = Annotated[str, StringConstraints(pattern=r"\S", max_length=200)]
+Origin = Annotated[str, StringConstraints(pattern=r"^(plan|expanded:[A-Za-z0-9][A-Za-z0-9_.:/\-]*|repair:[a-z_]+)$")]
+TypeName = L[tuple(t.value for t in EntityType)]  # type: ignore[valid-type]
+_Int = Annotated[int, Field(ge=-(10**9), le=10**9)]
+StateValue = bool | _Int | Annotated[str, StringConstraints(max_length=200)] | None
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class VariableModel(_Strict):
+    """A symbolic variable: an entity not yet identified."""
+
+    name: VarName
+    type: TypeName
+    description: Text = ""
+
+
+class PlanNodeModel(_Strict):
+    """One node of a raw plan."""
+
+    id: NodeId
+    op: Op
+    args: dict[Role, ArgValue]
+    deps: Annotated[list[NodeId], Field(json_schema_extra={"uniqueItems": True})]
+    kind: L["motor", "cognitive"]
+    pre: list[Condition] = []
+    eff: list[Condition] = []
+    term: Text = ""
+    rec: Text = ""
+    required: bool = True
+    prompt: Text | None = None
+    budget: Annotated[int, Field(ge=1, le=10**9)] | None = None
+    origin: Origin = "plan"
+
+    @model_validator(mode="after")
+    def _deps_unique(self) -> PlanNodeModel:
+        if len(set(self.deps)) != len(self.deps):
+            raise ValueError(f"deps of node {self.id!r} list a node twice")
+        if self.id in self.deps:
+            raise ValueError(f"node {self.id!r} depends on itself")
+        return self
+
+
+class PlanModel(_Strict):
+    """A raw plan (harnesswam.plan/v1): what a reasoner proposes; also the format of reference decompositions."""
+
+    format: L["harnesswam.plan/v1"]
+    instruction: Text = ""
+    variables: Annotated[list[VariableModel], Field(max_length=1000)] = []
+    nodes: Annotated[list[PlanNodeModel], Field(min_length=1, max_length=MAX_NODES)]
+
+
+class EntityModel(_Strict):
+    """One scene entity: its type, state (null = unknown) and attributes."""
+
+    type: TypeName
+    state: dict[Role, StateValue] = {}
+    attributes: dict[Role, StateValue] = {}
+
+
+class RelationModel(_Strict):
+    """A relation believed true."""
+
+    predicate: L["in", "on"]
+    subject: EntityId
+    object: EntityId
+
+
+class SceneModel(_Strict):
+    """The scene state (harnesswam.scene/v1) a plan is checked against."""
+
+    format: L["harnesswam.scene/v1"]
+    entities: Annotated[dict[EntityId, EntityModel], Field(max_length=10_000)]
+    relations: Annotated[list[RelationModel], Field(max_length=100_000)] = []
+    holding: EntityId | None = None
+    bindings: dict[VarName, EntityId | None] = {}
+
+
+class CompiledNodeModel(PlanNodeModel):
+    """A canonical node of a compiled plan: every field present."""
+
+    pre: list[Condition]
+    eff: list[Condition]
+    term: Text
+    rec: Text
+    required: bool
+    prompt: Text | None
+    budget: Annotated[int, Field(ge=1, le=10**9)] | None
+    origin: Origin
+
+
+class RepairModel(_Strict):
+    kind: L[tuple(k.value for k in RepairKind)]  # type: ignore[valid-type]
+    node: NodeId
+    message: str
+
+
+class AssumptionModel(_Strict):
+    node: NodeId
+    condition: str
+    message: str
+
+
+class ViolationModel(_Strict):
+    code: L[tuple(c.value for c in ViolationCode)]  # type: ignore[valid-type]
+    node: str | None
+    message: str
+
+
+class ExecutableModel(_Strict):
+    """An executable compiled plan."""
+
+    format: L["harnesswam.compiled/v1"]
+    status: L["executable"]
+    instruction: Text
+    profile: str
+    variables: list[VariableModel]
+    nodes: list[CompiledNodeModel]
+    repairs: list[RepairModel]
+    assumptions: list[AssumptionModel]
+
+
+class InfeasibleModel(_Strict):
+    """The infeasible verdict with its violations."""
+
+    format: L["harnesswam.compiled/v1"]
+    status: L["infeasible"]
+    instruction: str
+    profile: str
+    violations: Annotated[list[ViolationModel], Field(min_length=1)]
+
+
+class CompiledModel(RootModel[Annotated[ExecutableModel | InfeasibleModel, Field(discriminator="status")]]):
+    """A compiled plan (harnesswam.compiled/v1): executable, or infeasible with violations."""
+
+
+class FactModel(_Strict):
+    """One scene fact f = (s, p, o, v, eta, c, E) of a belief delta."""
+
+    subject: Annotated[str, StringConstraints(min_length=1, max_length=200)]
+    predicate: Annotated[str, StringConstraints(min_length=1, max_length=200)]
+    object: Annotated[str, StringConstraints(max_length=200)] | None = None
+    value: bool | int | float | Annotated[str, StringConstraints(max_length=10_000)] | None = True
+    status: L["observed", "inferred", "unknown"]
+    confidence: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False, strict=False)] = 1.0
+    evidence: list[Annotated[str, StringConstraints(min_length=1, max_length=200)]] = []
+
+
+class DecisionModel(_Strict):
+    """What the Task Manager returns at an event (harnesswam.decision/v1)."""
+
+    format: L["harnesswam.decision/v1"] = DECISION_FORMAT
+    outcome: L[tuple(o.value for o in Outcome)]  # type: ignore[valid-type]
+    decision: L[tuple(d.value for d in DecisionKind)]  # type: ignore[valid-type]
+    belief_delta: list[FactModel] = []
+    binding_delta: dict[VarName, EntityId | None] = {}
+    revise: bool = False
+    reason: Text = ""
+
+
+MODELS: dict[str, type[BaseModel]] = {
+    "plan": PlanModel, "scene": SceneModel, "compiled": CompiledModel, "decision": DecisionModel,
+}
+_IDS = {"plan": PLAN_FORMAT, "scene": SCENE_FORMAT, "compiled": COMPILED_FORMAT, "decision": DECISION_FORMAT}
+
+
+def json_schema(name: str) -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of one format: plan, scene, compiled or decision."""
+    if name not in MODELS:
+        from harnesswam.errors import UserError
+
+        raise UserError(f"unknown schema {name!r}; choose one of {sorted(MODELS)}")
+    schema = MODELS[name].model_json_schema(mode="validation")
+    return {"$schema": SCHEMA_DIALECT, "$id": f"https://harnesswam.dev/schemas/{_IDS[name]}.json", **schema}
+
+
+def first_error(exc: ValidationError) -> str:
+    """The first validation error as 'path: message' (path in JSON notation, e.g. nodes[3].args.object)."""
+    err = exc.errors(include_url=False)[0]
+    path, loc = "", err["loc"]
+    in_union = bool(loc) and isinstance(loc[-1], str) and loc[-1] in _UNION_TAGS
+    for part in loc:
+        if isinstance(part, int):
+            path += f"[{part}]"
+        elif part not in _UNION_TAGS:
+            path += f".{part}" if path else str(part)
+    message = err["msg"]
+    if in_union and err["type"] != "missing":
+        message = "value of a type or size not allowed here"
+    elif err["type"] == "extra_forbidden":
+        message = "unknown key"
+    elif err["type"] == "missing":
+        message = "missing required key"
+    shown = repr(err.get("input"))
+    shown = shown if len(shown) <= 60 else shown[:57] + "..."
+    detail = "" if err["type"] == "missing" else f" (got {shown})"
+    return f"{path or '<document>'}: {message}{detail}"
+
+
+_UNION_TAGS = frozenset({"bool", "int", "str", "float", "none", "constrained-str", "function-after[_deps_unique()]",
+                         "list[constrained-str]", "executable", "infeasible"})
+
+
+def validate(name: str, data: Any) -> BaseModel:
+    """Validate a JSON-like value against format `name`; raises ValidationError."""
+    return MODELS[name].model_validate(data)
