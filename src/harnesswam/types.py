@@ -13,10 +13,16 @@ Conventions shared by every Env and WAM:
 from __future__ import annotations
 
 import enum
+import math
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+
+from harnesswam.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -114,3 +120,120 @@ class ExitStatus(enum.StrEnum):
     FAILURE = "failure"
     BUDGET = "budget"
     ERROR = "error"
+
+
+FACT_STATUSES = ("observed", "inferred", "unknown")  # epistemic status eta of a scene fact
+_FACT_KEYS = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")
+_DECISION_KEYS = ("format", "outcome", "decision", "belief_delta", "binding_delta", "revise", "reason")
+DECISION_FORMAT = "harnesswam.decision/v1"
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the Task Manager returns at an event: outcome nu_k, decision d_k, belief and binding deltas, rho_k.
+
+    `belief_delta` holds fact objects ``{subject, predicate, object, value, status, confidence, evidence}``
+    (status in observed / inferred / unknown, confidence in [0, 1], evidence a list of keyframe ids);
+    `binding_delta` maps variable names to entity ids (None unbinds). JSON: ``harnesswam.decision/v1``.
+    """
+
+    outcome: Outcome
+    decision: DecisionKind
+    belief_delta: tuple[Mapping[str, Any], ...] = ()
+    binding_delta: Mapping[str, str | None] = field(default_factory=dict)
+    revise: bool = False  # rho_k: whether the unexecuted suffix must be revised
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "outcome", Outcome(self.outcome))
+        object.__setattr__(self, "decision", DecisionKind(self.decision))
+        facts = tuple(MappingProxyType(_check_fact(f, f"belief_delta[{i}]")) for i, f in enumerate(self.belief_delta))
+        object.__setattr__(self, "belief_delta", facts)
+        object.__setattr__(self, "binding_delta", MappingProxyType(_check_bindings(self.binding_delta)))
+        if not isinstance(self.revise, bool):
+            raise UserError(f"decision: revise must be true or false, got {self.revise!r}")
+        if not isinstance(self.reason, str) or len(self.reason) > 10_000:
+            raise UserError("decision: reason must be a string of at most 10000 characters")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": DECISION_FORMAT,
+            "outcome": self.outcome.value,
+            "decision": self.decision.value,
+            "belief_delta": [{**f, "evidence": list(f["evidence"])} for f in self.belief_delta],
+            "binding_delta": dict(self.binding_delta),
+            "revise": self.revise,
+            "reason": self.reason,
+        }
+
+    @classmethod
+    def from_json(cls, data: Any) -> Decision:
+        """Validate a decision object; errors are UserErrors naming the key."""
+        if not isinstance(data, Mapping):
+            raise UserError(f"decision: expected a JSON object, got {type(data).__name__}")
+        unknown = sorted(set(data) - set(_DECISION_KEYS))
+        if unknown:
+            raise UserError(f"decision: unknown key(s) {unknown}")
+        if data.get("format", DECISION_FORMAT) != DECISION_FORMAT:
+            raise UserError(f"decision: format must be {DECISION_FORMAT!r}, got {data.get('format')!r}")
+        for key in ("outcome", "decision"):
+            if key not in data:
+                raise UserError(f"decision: missing required key {key!r}")
+        try:
+            outcome, kind = Outcome(data["outcome"]), DecisionKind(data["decision"])
+        except (ValueError, TypeError):
+            raise UserError(
+                f"decision: outcome must be one of {[o.value for o in Outcome]} and decision one of "
+                f"{[d.value for d in DecisionKind]}, got {data['outcome']!r}, {data['decision']!r}"
+            ) from None
+        facts = data.get("belief_delta", [])
+        if not isinstance(facts, list):
+            raise UserError("decision: belief_delta must be a list of facts")
+        return cls(outcome, kind, tuple(facts), data.get("binding_delta", {}), data.get("revise", False),
+                   data.get("reason", ""))
+
+
+def _check_fact(fact: Any, where: str) -> dict[str, Any]:
+    if not isinstance(fact, Mapping):
+        raise UserError(f"decision: {where} must be an object, got {type(fact).__name__}")
+    unknown = sorted(set(fact) - set(_FACT_KEYS))
+    if unknown:
+        raise UserError(f"decision: {where}: unknown key(s) {unknown}")
+    out = {"subject": fact.get("subject"), "predicate": fact.get("predicate"), "object": fact.get("object"),
+           "value": fact.get("value", True), "status": fact.get("status"), "confidence": fact.get("confidence", 1.0),
+           "evidence": fact.get("evidence", [])}
+    for key in ("subject", "predicate"):
+        if not isinstance(out[key], str) or not out[key] or len(out[key]) > 200:
+            raise UserError(f"decision: {where}.{key} must be a non-empty string, got {out[key]!r}")
+    if out["object"] is not None and (not isinstance(out["object"], str) or len(out["object"]) > 200):
+        raise UserError(f"decision: {where}.object must be a string or null, got {out['object']!r}")
+    value = out["value"]
+    if value is not None and not isinstance(value, (bool, int, float, str)):
+        raise UserError(f"decision: {where}.value must be a bool, number, string or null, got {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise UserError(f"decision: {where}.value must be finite, got {value!r}")
+    if out["status"] not in FACT_STATUSES:
+        raise UserError(f"decision: {where}.status must be one of {list(FACT_STATUSES)}, got {out['status']!r}")
+    c = out["confidence"]
+    if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or not 0.0 <= c <= 1.0:
+        raise UserError(f"decision: {where}.confidence must be a number in [0, 1], got {c!r}")
+    ev = out["evidence"]
+    if not isinstance(ev, (list, tuple)) or not all(isinstance(e, str) and e and len(e) <= 200 for e in ev):
+        raise UserError(f"decision: {where}.evidence must be a list of evidence ids, got {ev!r}")
+    out["confidence"], out["evidence"] = float(c), tuple(ev)
+    return out
+
+
+def _check_bindings(value: Any) -> dict[str, str | None]:
+    if not isinstance(value, Mapping):
+        raise UserError(f"decision: binding_delta must be an object, got {type(value).__name__}")
+    for var, ent in value.items():
+        if not isinstance(var, str) or not _VAR.fullmatch(var):
+            raise UserError(f"decision: binding_delta key {var!r} is not a variable name")
+        if ent is not None and (not isinstance(ent, str) or not _ENTITY.fullmatch(ent)):
+            raise UserError(f"decision: binding_delta.{var} must be an entity id or null, got {ent!r}")
+    return dict(value)
+
+
+_VAR = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+_ENTITY = re.compile(r"[a-z][a-z0-9_]{0,63}")
