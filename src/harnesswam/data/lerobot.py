@@ -316,8 +316,9 @@ class LeRobotWriter:
         self._current["state"].append(np.asarray(state, dtype=np.float32))
         self._current["action"].append(np.asarray(action, dtype=np.float32))
 
-    def end_episode(self, segments: Sequence[Segment] = ()) -> EpisodeMeta:
-        """Close the current episode with its skill segments; returns what the episodes table records."""
+    def end_episode(self, segments: Sequence[Segment] = (), extra: Mapping[str, Any] | None = None) -> EpisodeMeta:
+        """Close the current episode with its skill segments and optional extra episode columns (same keys for
+        every episode); returns what the episodes table records."""
         cur = self._current
         if cur is None or not cur["state"]:
             raise RuntimeError("end_episode called without frames")
@@ -332,16 +333,17 @@ class LeRobotWriter:
         self._write_rows(cols)
         for key, values in cols.items():
             self._stats[key].add(values.reshape(n, -1))
-        self._episode_rows.append(self._episode_row(ep, cur["task"], n, segments))
+        self._episode_rows.append(self._episode_row(ep, cur["task"], n, segments) | dict(extra or {}))
         self._frames += n
         return EpisodeMeta(ep, n, cur["task"], tuple(segments))
 
-    def add_episode(self, task: str, frames: EpisodeFrames, segments: Sequence[Segment] = ()) -> EpisodeMeta:
+    def add_episode(self, task: str, frames: EpisodeFrames, segments: Sequence[Segment] = (),
+                    extra: Mapping[str, Any] | None = None) -> EpisodeMeta:
         """Write a whole episode held in memory."""
         self.begin_episode(task)
         for t in range(len(frames)):
             self.add_frame(frames.agent[t], frames.wrist[t], frames.state[t], frames.action[t])
-        return self.end_episode(segments)
+        return self.end_episode(segments, extra)
 
     def _episode_row(self, ep: int, task: str, n: int, segments: Sequence[Segment]) -> dict[str, Any]:
         row: dict[str, Any] = {"episode_index": ep, "tasks": [task], "length": n, "data/chunk_index": 0,

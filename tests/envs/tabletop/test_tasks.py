@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -309,3 +310,11 @@ def test_all_opened_remembers_drawers_seen_open() -> None:
     assert stage.update(_state(3)) is True, "latched after the drawers close again"
     closed = Hold("closed at the end", AllClosed(), history=False, after=stage)
     assert closed.update(_state(4)) is True and closed.update(_state(5, opening={"top_drawer": 0.3})) is False
+
+
+def test_docs_task_table_lists_every_task_with_its_family_and_budget() -> None:
+    table = (Path(__file__).parents[3] / "docs" / "tasks.md").read_text(encoding="utf-8")
+    for task in TASKS.values():
+        assert f"| `{task.id}` | {task.family} |" in table
+        row = next(line for line in table.splitlines() if line.startswith(f"| `{task.id}`"))
+        assert f"| {task.step_budget} |" in row, f"docs/tasks.md: budget of {task.id}"

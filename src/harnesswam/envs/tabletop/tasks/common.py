@@ -26,8 +26,9 @@ from harnesswam.envs.tabletop.spec import (
 
 PLAN_FORMAT = "harnesswam.plan/v1"
 IN_TARGETS = ("bowl", "bin", *DRAWERS)  # receptacles "in"; plates and the table are "on"
-# Rough control steps per skill of the scripted executor; used to sanity-check budgets, not to score anything.
-SKILL_STEPS: Mapping[str, int] = {"go_home": 40, "pick": 70, "place": 70, "open": 70, "close": 60, "press": 50}
+# Mean control steps per skill of the scripted executor (measured over the reference rollouts of every task,
+# seeds 0-4, failures off); used to sanity-check budgets, never to score anything.
+SKILL_STEPS: Mapping[str, int] = {"go_home": 50, "pick": 80, "place": 80, "open": 105, "close": 95, "press": 75}
 
 
 def relation(target: str) -> str:

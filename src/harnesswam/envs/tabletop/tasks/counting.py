@@ -18,6 +18,7 @@ from harnesswam.envs.tabletop.tasks.stages import (
 )
 
 _WORDS = {1: "once", 2: "twice", 3: "three times", 4: "four times"}
+_NUMBERS = {1: "one", 2: "two", 3: "three", 4: "four"}
 
 
 def times(n: int) -> str:
@@ -69,10 +70,11 @@ def _bin_count(rng: np.random.Generator) -> TaskInstance:
     n = int(rng.integers(2, 4))
     cubes = tuple(lay.new_objects(n + int(rng.integers(1, 3)), shape="cube"))
     lay.new_object(shape="cylinder")
-    text = phrase(lay, _BIN_COUNT, n=n)
-    stages = [Reach(f"{k} cube(s) are in the bin", CountAt(cubes, "bin", k), history=k > 1) for k in range(1, n + 1)]
-    stages.append(Hold(f"exactly {n} cubes are in the bin", CountAt(cubes, "bin", n, exact=True), history=True,
-                       after=stages[-1]))
+    text = phrase(lay, _BIN_COUNT, n=_NUMBERS[n])
+    stages = [Reach(f"{_NUMBERS[k]} {'cubes are' if k > 1 else 'cube is'} in the bin", CountAt(cubes, "bin", k),
+                    history=k > 1) for k in range(1, n + 1)]
+    exact = CountAt(cubes, "bin", n, exact=True)
+    stages.append(Hold(f"exactly {_NUMBERS[n]} cubes are in the bin", exact, history=True, after=stages[-1]))
     chosen = lay.shuffled(cubes)[:n]
     plan = PlanBuilder()
     for c in chosen:
@@ -138,7 +140,7 @@ TASKS = (
     TabletopTask("tabletop/counting-press-interleaved-v0", "counting", 1000,
                  "M presses, an interleaved transfer, K more presses; counts judged at the placement and the end",
                  _interleaved),
-    TabletopTask("tabletop/counting-bin-v0", "counting", 1300,
+    TabletopTask("tabletop/counting-bin-v0", "counting", 1000,
                  "put exactly N cubes (N in 2-3) into the opaque bin out of N+1 or N+2", _bin_count),
     TabletopTask("tabletop/counting-drawers-v0", "counting", 1500,
                  "press once per non-empty drawer: explore, remember, count", _drawers),
