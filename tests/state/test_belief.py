@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from harnesswam.errors import UserError
+from harnesswam.skills.scene import SceneState
 from harnesswam.state.belief import (
     BeliefDelta,
     BeliefError,
@@ -18,6 +19,7 @@ from harnesswam.state.belief import (
     SceneBelief,
     SceneFact,
 )
+from harnesswam.types import Decision
 
 OBS, INF, UNK = EpistemicStatus.OBSERVED, EpistemicStatus.INFERRED, EpistemicStatus.UNKNOWN
 
@@ -220,10 +222,28 @@ def test_scene_json_shape():
     assert json.loads(json.dumps(scene)) == scene
 
 
-def test_scene_json_gives_null_for_an_untyped_entity():
-    b = SceneBelief()
+def test_scene_json_leaves_out_untyped_entities_and_state_a_type_does_not_have():
+    b = drawer_scene()
     b.update(obs("mystery", "color", None, "green", 1))
-    assert b.to_scene_json()["entities"] == {"mystery": {"type": None, "state": {}, "attributes": {"color": "green"}}}
+    b.update(obs("red_cube", "on", "mystery", True, 1))
+    b.update(obs("plate", "open", None, True, 1))  # a plate has no open state in the scene
+    b.update(obs("plate", "fill", None, 0.5, 1))  # a float stays in the belief only
+    scene = b.to_scene_json()
+    assert "mystery" not in scene["entities"] and scene["relations"] == []
+    assert scene["entities"]["plate"] == {"type": "plate", "state": {}, "attributes": {}}
+    assert b.value("red_cube", "on", "mystery") is True and b.value("plate", "fill") == 0.5
+    SceneState.from_json(scene)
+
+
+def test_scene_json_is_a_valid_compiler_scene():
+    b = drawer_scene()
+    b.update(obs("bowl", "type", None, "bowl", 0))
+    b.update(obs("red_cube", "in", "top_drawer", True, 4))
+    b.update(obs("red_cube", "on", "plate", True, 4))  # same-step contradiction: both stay true in the belief
+    assert b.value("red_cube", "in", "top_drawer") is True and b.value("red_cube", "on", "plate") is True
+    scene = SceneState.from_json(b.to_scene_json({"target_drawer": "top_drawer"}))
+    assert [(r.predicate, r.subject, r.object) for r in scene.relations] == [("on", "red_cube", "plate")]
+    assert scene.bindings == {"target_drawer": "top_drawer"} and scene.holding is None
 
 
 # -- queries, validation, JSON -------------------------------------------------------------------------------------
@@ -249,11 +269,18 @@ def test_queries():
         ({"value": None}, "null exactly when the status is unknown"),
         ({"confidence": 1.5}, "confidence must be a number in [0, 1]"),
         ({"confidence": True}, "confidence must be a number"),
-        ({"value": float("nan")}, "finite float"),
-        ({"value": [1]}, "value must be"),
+        ({"predicate": "color", "value": float("nan")}, "finite float"),
+        ({"value": "yes"}, "value must be bool or null"),
+        ({"predicate": "presses", "value": True}, "value must be int or null"),
+        ({"predicate": "presses", "value": -1}, "presses must be >= 0"),
+        ({"predicate": "in"}, "'in' needs an object"),
+        ({"object": "b"}, "'open' takes no object"),
+        ({"predicate": "on", "object": "a"}, "cannot be on itself"),
+        ({"subject": "Red Cube"}, "subject must be a lowercase snake-case id"),
+        ({"predicate": "color", "value": [1]}, "value must be"),
         ({"status": "guessed"}, "status must be one of"),
         ({"step": -1}, "step must be a non-negative integer"),
-        ({"subject": ""}, "subject must be a non-empty string"),
+        ({"subject": ""}, "subject must be a lowercase snake-case id"),
         ({"evidence": "k1"}, "evidence must be a list"),
     ],
 )
@@ -290,33 +317,49 @@ def test_json_round_trip_and_strict_reading():
     assert BeliefDelta.from_json(json.loads(json.dumps(delta.to_json()))) == delta
 
 
-ENTITIES = ["red_cube", "blue_cube", "top_drawer", "plate"]
-facts_strategy = st.builds(
-    lambda s, p, o, v, status, c, ev, step: SceneFact(
-        s,
-        p,
-        o if p in ("in", "on") else None,
-        None if status is UNK else v,
-        status,
-        c,
-        ev if ev or status is not OBS else ("k0",),
-        step,
-    ),
-    st.sampled_from(ENTITIES),
-    st.sampled_from(["in", "on", "holding", "open", "visible", "color"]),
-    st.sampled_from(ENTITIES),
-    st.one_of(st.booleans(), st.integers(-3, 3), st.sampled_from(["red", "blue"]), st.floats(0, 1)),
-    st.sampled_from(list(EpistemicStatus)),
-    st.floats(0, 1),
-    st.lists(st.sampled_from(["k0", "k1", "k2"]), max_size=2).map(tuple),
-    st.integers(0, 20),
-)
+TYPES = {
+    "red_cube": "object",
+    "blue_cube": "object",
+    "top_drawer": "drawer",
+    "bowl": "bowl",
+    "plate": "plate",
+    "button": "button",
+}
+# physically typed facts: (subject, predicate, object, value strategy)
+FACT_SHAPES = [
+    *[(o, "in", c, st.booleans()) for o in ("red_cube", "blue_cube") for c in ("top_drawer", "bowl")],
+    *[
+        (o, "on", s, st.booleans())
+        for o in ("red_cube", "blue_cube")
+        for s in ("plate", "red_cube", "blue_cube")
+        if s != o
+    ],
+    *[(o, "holding", None, st.booleans()) for o in ("red_cube", "blue_cube")],
+    ("top_drawer", "open", None, st.booleans()),
+    ("button", "presses", None, st.integers(0, 5)),
+    *[(e, "visible", None, st.booleans()) for e in TYPES],
+    ("red_cube", "color", None, st.sampled_from(["red", "blue"])),
+    ("plate", "fill", None, st.floats(0, 1)),
+]
+
+
+@st.composite
+def facts_strategy(draw) -> SceneFact:
+    subject, predicate, obj, values = draw(st.sampled_from(FACT_SHAPES))
+    status = draw(st.sampled_from(list(EpistemicStatus)))
+    evidence = draw(st.lists(st.sampled_from(["k0", "k1", "k2"]), max_size=2).map(tuple))
+    if status is OBS and not evidence:
+        evidence = ("k0",)
+    value = None if status is UNK else draw(values)
+    return SceneFact(subject, predicate, obj, value, status, draw(st.floats(0, 1)), evidence, draw(st.integers(0, 20)))
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.lists(facts_strategy, max_size=30))
+@given(st.lists(facts_strategy(), max_size=30))
 def test_random_updates_round_trip_and_keep_invariants(facts):
     b = SceneBelief()
+    for entity, etype in TYPES.items():
+        b.update(obs(entity, "type", None, etype, 0))
     for fact in facts:
         before = b.get(*fact.key)
         outcome = b.update(fact)
@@ -330,6 +373,38 @@ def test_random_updates_round_trip_and_keep_invariants(facts):
     for f in b.facts():
         steps = [h.step for h in b.history(f.key)] + [f.step]
         assert steps == sorted(steps)  # a key's facts only move forward in time
-    for f in b.facts():
         if f.status is OBS:
             assert b.explain(f.key)
+    scene = SceneState.from_json(b.to_scene_json())  # always a scene the compiler accepts
+    located = {r.subject for r in scene.relations}
+    assert len(located) == len(scene.relations) and scene.holding not in located
+
+
+def test_reported_facts_from_a_decision():
+    decision = Decision.from_json(
+        {
+            "outcome": "success",
+            "decision": "advance",
+            "reason": "cube seen",
+            "belief_delta": [
+                {
+                    "subject": "red_cube",
+                    "predicate": "in",
+                    "object": "top_drawer",
+                    "status": "observed",
+                    "evidence": ["k7"],
+                },
+                {"subject": "top_drawer", "predicate": "open", "value": False, "status": "inferred", "confidence": 0.7},
+                {"subject": "blue_cube", "predicate": "in", "object": "bowl", "status": "unknown"},
+            ],
+        }
+    )
+    b = drawer_scene()
+    delta = BeliefDelta.from_reports(decision.belief_delta, step=70, unseen=["plate"], evidence=["k7"])
+    assert b.apply(delta) == (Outcome.ACCEPTED,) * 3
+    assert b.get("red_cube", "in", "top_drawer") == obs("red_cube", "in", "top_drawer", True, 70, "k7", c=1.0)
+    assert b.get("top_drawer", "open").confidence == 0.7 and b.get("top_drawer", "open").step == 70
+    assert b.get("blue_cube", "in", "bowl").status is UNK and b.value("blue_cube", "in", "bowl") is None
+    assert b.value("plate", "visible") is False
+    with pytest.raises(BeliefError, match="needs subject, predicate, status"):
+        SceneFact.from_report({"subject": "a", "predicate": "open"}, 3)

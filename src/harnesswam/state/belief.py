@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -41,7 +42,18 @@ HOLDING = "holding"  # (object, "holding", None) -> bool: the gripper holds the 
 LOCATIONS = frozenset({"in", "on"})  # (object, "in"|"on", container) -> bool
 STATE_PREDICATES = frozenset({"open", "presses", VISIBLE})  # unary predicates that go to an entity's scene state
 TYPE_STATE: Mapping[str, tuple[str, ...]] = {"drawer": ("open",), "button": ("presses",)}  # shown even if unknown
-Value = bool | int | float | str | None
+Value = bool | int | float | str | None  # the scene state shows bool/int/str; floats stay in the belief
+# value type and arity (binary: has an object) of the predicates the scene state gives meaning to
+KNOWN_PREDICATES: Mapping[str, tuple[type, bool]] = {
+    TYPE: (str, False),
+    VISIBLE: (bool, False),
+    HOLDING: (bool, False),
+    "open": (bool, False),
+    "presses": (int, False),
+    "in": (bool, True),
+    "on": (bool, True),
+}
+_ID = re.compile(r"[a-z][a-z0-9_]{0,63}")  # entity ids and predicates: lowercase snake case
 
 
 class BeliefError(UserError):
@@ -84,7 +96,7 @@ class SceneFact:
     subject: str
     predicate: str
     object: str | None
-    value: Value  # bool/int/float/str; None exactly when status is unknown
+    value: Value  # bool/int/finite float/str; None exactly when status is unknown
     status: EpistemicStatus
     confidence: float  # in [0, 1]
     evidence: tuple[str, ...]  # ids of the keyframes (EvidenceStore) that support it; observed facts need one
@@ -92,17 +104,28 @@ class SceneFact:
 
     def __post_init__(self) -> None:
         for name in ("subject", "predicate"):
-            if not isinstance(getattr(self, name), str) or not getattr(self, name).strip():
-                raise BeliefError(f"fact {name} must be a non-empty string, got {getattr(self, name)!r}")
+            if not isinstance(getattr(self, name), str) or not _ID.fullmatch(getattr(self, name)):
+                raise BeliefError(f"fact {name} must be a lowercase snake-case id, got {getattr(self, name)!r}")
         where = f"fact {FactKey(self.subject, self.predicate, self.object if isinstance(self.object, str) else None)}"
-        if self.object is not None and (not isinstance(self.object, str) or not self.object.strip()):
-            raise BeliefError(f"{where}: object must be a non-empty string or null, got {self.object!r}")
+        if self.object is not None and (not isinstance(self.object, str) or not _ID.fullmatch(self.object)):
+            raise BeliefError(f"{where}: object must be a lowercase snake-case id or null, got {self.object!r}")
         try:
             object.__setattr__(self, "status", EpistemicStatus(self.status))
         except ValueError:
             raise BeliefError(f"{where}: status must be one of {[s.value for s in EpistemicStatus]}") from None
-        if not _is_value(self.value):
+        finite = type(self.value) is not float or math.isfinite(self.value)
+        if self.value is not None and (type(self.value) not in (bool, int, float, str) or not finite):
             raise BeliefError(f"{where}: value must be a bool, int, finite float, string or null, got {self.value!r}")
+        if self.predicate in KNOWN_PREDICATES:
+            want, binary = KNOWN_PREDICATES[self.predicate]
+            if binary != (self.object is not None):
+                raise BeliefError(f"{where}: {self.predicate!r} {'needs an' if binary else 'takes no'} object")
+            if binary and self.object == self.subject:
+                raise BeliefError(f"{where}: an entity cannot be {self.predicate} itself")
+            if self.value is not None and type(self.value) is not want:
+                raise BeliefError(f"{where}: value must be {want.__name__} or null, got {self.value!r}")
+            if self.predicate == "presses" and self.value is not None and self.value < 0:
+                raise BeliefError(f"{where}: presses must be >= 0, got {self.value!r}")
         if (self.value is None) != (self.status is EpistemicStatus.UNKNOWN):
             raise BeliefError(f"{where}: the value is null exactly when the status is unknown ({self.status})")
         conf = self.confidence
@@ -143,6 +166,31 @@ class SceneFact:
         _check_keys(data, keys, "fact")
         return cls(**{k: data[k] for k in keys})
 
+    @classmethod
+    def from_report(cls, data: Any, step: int) -> SceneFact:
+        """A fact from a reasoner's report (a `Decision.belief_delta` item: no step; value defaults to true,
+        confidence to 1, evidence to none, object to null); an unknown fact's value is dropped (it is null)."""
+        if not isinstance(data, Mapping):
+            raise BeliefError(f"a reported fact must be an object, got {type(data).__name__}")
+        keys = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")
+        unknown = [k for k in data if k not in keys]
+        if unknown or "subject" not in data or "predicate" not in data or "status" not in data:
+            raise BeliefError(f"reported fact {dict(data)!r}: needs subject, predicate, status; unknown keys {unknown}")
+        status = data["status"]
+        value = None if status == EpistemicStatus.UNKNOWN.value else data.get("value", True)
+        evidence = data.get("evidence", ())
+        evidence = tuple(evidence) if isinstance(evidence, (list, tuple)) else evidence
+        return cls(
+            data["subject"],
+            data["predicate"],
+            data.get("object"),
+            value,
+            status,
+            data.get("confidence", 1.0),
+            evidence,
+            step,
+        )
+
 
 @dataclass(frozen=True)
 class Rejection:
@@ -171,6 +219,13 @@ class BeliefDelta:
             "evidence": list(self.evidence),
             "confidence": self.confidence,
         }
+
+    @classmethod
+    def from_reports(
+        cls, facts: Iterable[Any], step: int, unseen: Iterable[str] = (), evidence: Iterable[str] = ()
+    ) -> BeliefDelta:
+        """A delta from reported facts (see `SceneFact.from_report`) observed at `step`."""
+        return cls(tuple(SceneFact.from_report(f, step) for f in facts), tuple(unseen), step, tuple(evidence))
 
     @classmethod
     def from_json(cls, data: Any) -> BeliefDelta:
@@ -322,37 +377,39 @@ class SceneBelief:
     def to_scene_json(self, bindings: Mapping[str, str] | None = None) -> dict[str, Any]:
         """The `harnesswam.scene/v1` scene state the compiler checks plans against.
 
-        Entities: every entity of a current fact, sorted; ``type`` from its ``type`` fact (null if none). ``state``:
-        the unary facts of `STATE_PREDICATES` (``open``, ``presses``, ``visible``) plus the `TYPE_STATE` keys of its
-        type, null when unknown. ``attributes``: its other unary facts with a known value (color, shape, ...).
-        ``relations``: the ``in``/``on`` facts believed true, sorted. ``holding``: the object whose ``holding`` fact
-        is true (the latest accepted), else null. ``bindings``: as given, sorted by variable.
+        Entities: those with a known ``type`` fact, sorted (an entity without one cannot be type-checked, so it
+        and its relations stay only in the belief). ``state``: ``visible`` when known, and the state predicates of
+        `TYPE_STATE` for its type (``open`` for drawers, ``presses`` for buttons), null when unknown.
+        ``attributes``: its other unary facts with a known bool/int/str value (color, shape, ...).
+        ``relations``: the true ``in``/``on`` facts between typed entities, at most one per subject, sorted;
+        ``holding``: the typed object whose ``holding`` fact is true, else null. Where the belief holds several
+        true places for one object (only when contradictory reports share a step), the latest accepted one is used.
+        ``bindings``: as given, sorted by variable.
         """
+        typed = {e: t for e in self.entities() if isinstance(t := self.value(e, TYPE), str)}
         entities = {}
-        for entity in self.entities():
-            etype = self.value(entity, TYPE)
-            state: dict[str, Value] = {p: None for p in TYPE_STATE.get(etype, ())} if isinstance(etype, str) else {}
+        for entity, etype in typed.items():
+            shown = TYPE_STATE.get(etype, ())
+            state: dict[str, Value] = dict.fromkeys(shown)
             attributes: dict[str, Value] = {}
             for fact in self.query(subject=entity):
                 if fact.object is not None or fact.predicate in (TYPE, HOLDING):
                     continue
-                if fact.predicate in STATE_PREDICATES:
+                if fact.predicate == VISIBLE or fact.predicate in shown:
                     state[fact.predicate] = fact.value
-                elif fact.value is not None:
+                elif fact.predicate not in STATE_PREDICATES and type(fact.value) in (bool, int, str):
                     attributes[fact.predicate] = fact.value
-            entities[entity] = {
-                "type": etype if isinstance(etype, str) else None,
-                "state": dict(sorted(state.items())),
-                "attributes": dict(sorted(attributes.items())),
-            }
-        relations = [
-            {"predicate": f.predicate, "subject": f.subject, "object": f.object}
-            for f in sorted(self._facts.values(), key=lambda f: (f.predicate, f.subject, f.object or ""))
-            if f.predicate in LOCATIONS and f.object is not None and f.value is True
-        ]
-        held = [
-            f.subject for f in self._facts.values() if f.predicate == HOLDING and f.object is None and f.value is True
-        ]
+            entities[entity] = {"type": etype, "state": dict(sorted(state.items())), "attributes": attributes}
+        place: dict[str, SceneFact] = {}  # subject -> its latest accepted true place fact
+        for f in self._facts.values():
+            if _is_place(f.key) and f.value is True and f.subject in typed and (f.object is None or f.object in typed):
+                place.pop(f.subject, None)
+                place[f.subject] = f
+        relations = sorted(
+            ({"predicate": f.predicate, "subject": f.subject, "object": f.object} for f in place.values() if f.object),
+            key=lambda r: (r["predicate"], r["subject"], r["object"]),
+        )
+        held = [f.subject for f in place.values() if f.predicate == HOLDING]
         return {
             "format": SCENE_FORMAT,
             "entities": entities,
@@ -418,12 +475,6 @@ def _decide(new: SceneFact, cur: SceneFact | None) -> Outcome:
 
 def _is_place(key: FactKey) -> bool:
     return key.predicate in LOCATIONS or key.predicate == HOLDING
-
-
-def _is_value(value: Any) -> bool:
-    if isinstance(value, float):
-        return math.isfinite(value)
-    return value is None or isinstance(value, (bool, int, str))
 
 
 def _sort_key(key: FactKey) -> tuple[str, str, str]:
