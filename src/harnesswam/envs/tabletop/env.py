@@ -300,3 +300,43 @@ class TabletopEnv:
     def step_index(self) -> int:
         """Control steps since reset."""
         return self._step
+
+
+# ----- gymnasium ---------------------------------------------------------------------------------------------
+GYM_NAMESPACE = "harnesswam"
+
+
+def gym_id(task_id: str) -> str:
+    """``tabletop/<name>-v<k>`` -> ``harnesswam/tabletop-<name>-v<k>``."""
+    family, _, rest = task_id.partition("/")
+    if family != "tabletop" or not rest:
+        raise UserError(f"not a tabletop task id: {task_id!r} (expected 'tabletop/<name>-v<k>')")
+    return f"{GYM_NAMESPACE}/tabletop-{rest}"
+
+
+def make_gym_env(task: str | TaskDef, **kwargs: Any) -> Any:
+    """A `gymnasium.Env` over a TabletopEnv of `task` (see `TabletopGymEnv`)."""
+    gym = importlib.import_module("harnesswam.envs.tabletop._gym")
+    return gym.TabletopGymEnv(task, **kwargs)
+
+
+def register_gym_envs() -> tuple[str, ...]:
+    """Register ``harnesswam/tabletop-<name>-v0`` for every task of the task registry (if it exists)."""
+    gymnasium = importlib.import_module("gymnasium")
+    try:
+        tasks = importlib.import_module("harnesswam.envs.tabletop.tasks")
+    except ModuleNotFoundError as exc:
+        if exc.name and exc.name.startswith("harnesswam.envs.tabletop.tasks"):
+            return ()
+        raise
+    registry = tasks.TASKS
+    defs = list(registry.values()) if hasattr(registry, "values") else list(registry)
+    ids = []
+    for task in defs:
+        task_id = task if isinstance(task, str) else task.id
+        env_id = gym_id(task_id)
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="harnesswam.envs.tabletop._gym:TabletopGymEnv",
+                               kwargs={"task": task_id})
+        ids.append(env_id)
+    return tuple(ids)

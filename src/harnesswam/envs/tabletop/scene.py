@@ -56,13 +56,13 @@ HANDLE_Y, HANDLE_Z = -0.04, 0.06  # handle centre in the drawer frame (origin: f
 HANDLE_HALF = (0.0125, 0.022, 0.01)
 
 # --- button --------------------------------------------------------------------------------------------------
-BUTTON_XY = (0.65, -0.32)
+BUTTON_XY = (0.70, -0.34)
 BUTTON_BASE_H, BUTTON_CAP_H, BUTTON_TRAVEL = 0.03, 0.02, 0.012
 PRESS_DOWN, PRESS_UP = 0.7, 0.3  # a press is counted when depth/travel crosses PRESS_DOWN, then PRESS_UP
 
 # --- cameras -------------------------------------------------------------------------------------------------
 AGENT_CAMERA_POS = (1.15, 0.08, 0.90)
-AGENT_CAMERA_TARGET = (0.40, 0.08, 0.04)
+AGENT_CAMERA_TARGET = (0.44, 0.06, 0.04)
 AGENT_CAMERA_FOVY = 58.0
 
 _GREY = "0.55 0.55 0.57 1"

@@ -32,18 +32,18 @@ BUTTON = "button"
 
 # Named table slots (x, y) in metres in the world frame, reachable by the arm. Samplers pick slots and add
 # jitter of at most SLOT_JITTER in x and y; object slots and container slots never overlap.
-OBJECT_SLOTS: Mapping[str, tuple[float, float]] = {
-    "o0": (0.45, -0.20),
-    "o1": (0.45, -0.05),
-    "o2": (0.55, -0.20),
-    "o3": (0.55, -0.05),
-    "o4": (0.35, -0.12),
-    "o5": (0.65, -0.12),
+OBJECT_SLOTS: Mapping[str, tuple[float, float]] = {  # a front row and a staggered second row, nearer the camera
+    "o0": (0.58, -0.26),
+    "o1": (0.58, -0.10),
+    "o2": (0.58, 0.06),
+    "o3": (0.67, -0.18),
+    "o4": (0.67, -0.02),
+    "o5": (0.67, 0.14),
 }
-CONTAINER_SLOTS: Mapping[str, tuple[float, float]] = {
-    "c0": (0.40, 0.15),
-    "c1": (0.58, 0.15),
-    "c2": (0.40, -0.38),
+CONTAINER_SLOTS: Mapping[str, tuple[float, float]] = {  # one back row: a tall bin in any slot hides no other slot
+    "c0": (0.40, 0.11),
+    "c1": (0.40, -0.12),
+    "c2": (0.40, -0.36),
 }
 SLOT_JITTER = 0.02
 

@@ -1,0 +1,68 @@
+"""The gymnasium face of `TabletopEnv` (ids ``harnesswam/tabletop-<name>-v0``, see `env.register_gym_envs`).
+
+Observation: a dict of ``agent`` and ``wrist`` (HxWx3 uint8), ``q`` (7 joints, rad) and ``u`` (gripper opening,
+shape (1,)). Reward: the fraction of stage predicates met so far (0 for a task without stages); terminated when
+all are met; truncated when the task's step budget is spent; ``info["subtask_status"]`` holds the predicates.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from harnesswam.envs.tabletop.env import ACTION_DIM, JOINT_HI, JOINT_LO, N_JOINTS, TabletopEnv
+from harnesswam.envs.tabletop.spec import TaskDef
+from harnesswam.types import Observation
+
+
+class TabletopGymEnv(gymnasium.Env):
+    """`gymnasium.Env` wrapper of one tabletop task."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012 (gymnasium's convention)
+
+    def __init__(self, task: str | TaskDef, image_size: int = 256, render_mode: str | None = None,
+                 render: bool = True) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.env = TabletopEnv(task, image_size=image_size, render=render)
+        img = spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
+        self.observation_space = spaces.Dict({
+            "agent": img,
+            "wrist": img,
+            "q": spaces.Box(-np.pi, np.pi, shape=(N_JOINTS,), dtype=np.float64),
+            "u": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float64),
+        })  # fmt: skip
+        self.action_space = spaces.Box(np.append(JOINT_LO, 0.0), np.append(JOINT_HI, 1.0), shape=(ACTION_DIM,),
+                                       dtype=np.float64)
+        self._last: Observation | None = None
+
+    @staticmethod
+    def _to_dict(obs: Observation) -> dict[str, np.ndarray]:
+        return {"agent": obs.agent_rgb, "wrist": obs.wrist_rgb, "q": np.clip(obs.q, -np.pi, np.pi),
+                "u": np.array([obs.u], dtype=np.float64)}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        episode_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
+        self._last = self.env.reset(episode_seed)
+        return self._to_dict(self._last), {"instruction": self.env.instruction, "seed": episode_seed}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        self._last = self.env.step(np.asarray(action, dtype=np.float64))
+        status = self.env.subtask_status()
+        reward = float(np.mean(status)) if status else 0.0
+        terminated = bool(status) and all(status)
+        truncated = self._last.step >= self.env.step_budget
+        return self._to_dict(self._last), reward, terminated, truncated, {"subtask_status": status}
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode == "rgb_array" and self._last is not None:
+            return self._last.agent_rgb
+        return None
+
+    def close(self) -> None:
+        self.env.close()
