@@ -432,3 +432,48 @@ def test_legal_operations_never_change_started_nodes(g, choices):
             if status is NodeStatus.DONE:
                 assert g.status(nid) is NodeStatus.DONE
         assert all(g.bindings[v] == e for v, e in used.items())
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+    max_leaves=20,
+)
+node_fields = st.fixed_dictionaries(
+    {
+        "id": st.sampled_from(["n1", "n2", "n3", "", "n 1", 3]),
+        "op": st.text(max_size=5) | json_values,
+        "args": st.dictionaries(
+            st.sampled_from(["object", "target", ""]),
+            st.sampled_from(["red_cube", "?target_drawer", "?", "?x y", ""]) | json_values,
+        ),
+        "deps": st.lists(st.sampled_from(["n1", "n2", "n3", "n9"]), max_size=3) | json_values,
+        "kind": st.sampled_from(["motor", "cognitive", "other"]) | json_values,
+    },
+    optional={
+        "pre": st.lists(st.text(max_size=8)) | json_values,
+        "required": json_values,
+        "budget": st.integers(-2, 5) | json_values,
+        "prompt": json_values,
+        "extra": json_values,
+    },
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.one_of(
+        json_values,
+        st.fixed_dictionaries(
+            {"format": st.just("harnesswam.plan/v1") | json_values, "nodes": st.lists(node_fields, max_size=4)},
+            optional={"variables": st.just(PLAN["variables"]) | json_values, "instruction": json_values},
+        ),
+    )
+)
+def test_from_plan_raises_only_graph_errors_on_arbitrary_input(data):
+    try:
+        g = TaskGraph.from_plan(data)
+    except GraphError as exc:
+        assert str(exc)
+    else:
+        assert TaskGraph.from_json(g.to_json()) == g
