@@ -66,7 +66,7 @@ class TaskGraph:
         self._check_structure(self._nodes.values())
         if not isinstance(instruction, str):
             raise GraphError(f"instruction must be a string, got {instruction!r}")
-        self.instruction = instruction
+        self._instruction = instruction
         self._status: dict[str, NodeStatus] = {nid: NodeStatus.PENDING for nid in self._nodes}
         for nid, st in (status or {}).items():
             self._require(nid)
@@ -132,6 +132,11 @@ class TaskGraph:
         return f"TaskGraph({len(self._nodes)} nodes, {counts}, bindings={self._bindings})"
 
     # -- queries ------------------------------------------------------------------------------------------------
+
+    @property
+    def instruction(self) -> str:
+        """The task instruction x the plan was made for."""
+        return self._instruction
 
     @property
     def nodes(self) -> tuple[Node, ...]:
