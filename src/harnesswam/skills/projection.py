@@ -136,7 +136,7 @@ class _Sim:
         if not w.term:
             relation = relation_for(self.world.types[args["target"]]) if "target" in args and \
                 not args["target"].startswith("?") else None
-            w.term = _fill(prim.term, {**w.args, "relation": relation or "at"})
+            w.term = _fill(prim.term, {**args, "relation": relation or "at"})
         if not w.rec:
             w.rec = prim.rec
 

@@ -149,15 +149,26 @@ class CompiledPlan:
             "assumptions": [a.to_json() for a in self.assumptions],
         }
 
+    def to_nodes(self) -> list[Any]:
+        """The nodes as `state.graph.Node`s (for `TaskGraph.replace_suffix` after `reproject`)."""
+        from harnesswam.state.graph import Node, NodeKind
+
+        return [Node(id=n.id, op=n.op, args=dict(n.args), deps=n.deps, kind=NodeKind(n.kind), pre=n.pre,
+                     eff=n.eff, term=n.term, rec=n.rec, required=n.required, prompt=n.prompt, budget=n.budget,
+                     origin=n.origin) for n in self.nodes]
+
+    def to_variables(self) -> list[Any]:
+        """The variables as `state.graph.Variable`s."""
+        from harnesswam.state.graph import Variable
+
+        return [Variable(v["name"], v["type"], v.get("description", "")) for v in self.variables]
+
     def to_graph(self, bindings: Mapping[str, str] | None = None) -> Any:
         """A pending `TaskGraph` of this plan for the runtime (with `bindings` as its beta)."""
-        from harnesswam.state.graph import Node, NodeKind, TaskGraph, Variable
+        from harnesswam.state.graph import TaskGraph
 
-        nodes = [Node(id=n.id, op=n.op, args=dict(n.args), deps=n.deps, kind=NodeKind(n.kind), pre=n.pre,
-                      eff=n.eff, term=n.term, rec=n.rec, required=n.required, prompt=n.prompt, budget=n.budget,
-                      origin=n.origin) for n in self.nodes]
-        variables = [Variable(v["name"], v["type"], v.get("description", "")) for v in self.variables]
-        return TaskGraph(nodes, variables, bindings=dict(bindings or {}), instruction=self.instruction)
+        return TaskGraph(self.to_nodes(), self.to_variables(), bindings=dict(bindings or {}),
+                         instruction=self.instruction)
 
 
 @dataclass(frozen=True)

@@ -80,7 +80,7 @@ class PlanModel(_Strict):
     format: L["harnesswam.plan/v1"]
     instruction: Text = ""
     variables: Annotated[list[VariableModel], Field(max_length=1000)] = []
-    nodes: Annotated[list[PlanNodeModel], Field(min_length=1, max_length=MAX_NODES)]
+    nodes: Annotated[list[PlanNodeModel], Field(max_length=MAX_NODES)]
 
 
 class EntityModel(_Strict):
