@@ -1,7 +1,157 @@
-"""CLI commands of this area (filled in by its issue)."""
+"""CLI commands of the tabletop suite: `demos` (a LeRobot v3 dataset of reference episodes) and `record` (a video)."""
 
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
 import typer
+
+from harnesswam.errors import UserError
+
+DEMO_RETRIES = 2  # retries of a failed skill in demonstrations (failure segments followed by recoveries)
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
+    app.command("demos", help="Run reference decompositions with the scripted executor; write a LeRobot v3 dataset.")(
+        demos)
+    app.command("record", help="Write an mp4 of one reference episode (agent view, optionally with the wrist view).")(
+        record)
+
+
+def select_tasks(tasks: str | None, family: str | None) -> list[str]:
+    """Task ids from `--tasks ID,ID` or `--family F` (default: every registered task)."""
+    from harnesswam.envs.tabletop.tasks import TASKS, family_tasks, get_task
+
+    if tasks and family:
+        raise UserError("give either --tasks or --family, not both")
+    if family:
+        return [t.id for t in family_tasks(family)]
+    if tasks:
+        ids = [t.strip() for t in tasks.split(",") if t.strip()]
+        if not ids:
+            raise UserError("--tasks needs at least one task id")
+        return [get_task(t).id for t in ids]
+    return list(TASKS)
+
+
+def _check_image_size(size: int) -> None:
+    if size < 16 or size % 2:
+        raise UserError(f"--image-size must be an even number of pixels >= 16, got {size}")
+
+
+def _failures(enabled: bool) -> Any:
+    from harnesswam.wam.scripted import FailureConfig
+
+    return FailureConfig() if enabled else FailureConfig.off()
+
+
+def demos(
+    episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes to record.")],
+    out: Annotated[Path, typer.Option("--out", help="New dataset directory (must not exist or be empty).")],
+    tasks: Annotated[str | None, typer.Option("--tasks", help="Comma-separated task ids (round-robin).")] = None,
+    family: Annotated[str | None, typer.Option("--family", help="All tasks of one family.")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the first episode; episode k uses seed + k.")] = 0,
+    failures: Annotated[bool, typer.Option("--failures/--no-failures", help="Inject the executor's failures.")] = True,
+    image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
+) -> None:
+    """Run reference decompositions across tasks and write the LeRobot v3 demonstration dataset."""
+    if episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    _check_image_size(image_size)
+    ids = select_tasks(tasks, family)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise UserError(f"output {out} already exists and is not empty; choose a new directory")
+    from tqdm import tqdm
+
+    from harnesswam.data.lerobot import LeRobotWriter
+
+    done = 0
+    with LeRobotWriter(out, image_size=(image_size, image_size)) as writer:
+        bar = tqdm(range(episodes), desc="demos", unit="episode", file=sys.stderr)
+        for k in bar:
+            task_id = ids[k % len(ids)]
+            bar.set_postfix_str(task_id.split("/")[-1])
+            done += write_demo(writer, task_id, seed + k, failures=_failures(failures), image_size=image_size)
+    print(f"wrote {episodes} episodes ({done} complete, all stages true) to {out}")
+
+
+def write_demo(writer: Any, task_id: str, seed: int, *, failures: Any, image_size: int) -> bool:
+    """Record one reference episode into `writer`; return whether every stage ended true."""
+    from harnesswam.data.lerobot import Segment
+    from harnesswam.envs.tabletop.rollout import SkillSegment, StepRecord, make_env_and_executor, run_reference
+
+    env, executor = make_env_and_executor(task_id, seed, failures=failures, render=True, image_size=image_size)
+    try:
+        writer.begin_episode(env.instruction)
+        segments: list[Segment] = []
+        for rec in run_reference(env, executor, retries=DEMO_RETRIES if failures.enabled else 0):
+            match rec:
+                case StepRecord(obs=obs, action=action):
+                    state = np.concatenate([obs.q, [obs.u]])
+                    writer.add_frame(obs.agent_rgb, obs.wrist_rgb, state, action)
+                case SkillSegment(prompt=prompt, start=start, end=end, outcome=outcome) if end >= start:
+                    segments.append(Segment(prompt, start, end, outcome))
+        stages = env.subtask_status()
+        writer.end_episode(segments, {"harnesswam/task_id": task_id, "harnesswam/seed": seed,
+                                      "harnesswam/stages": list(stages)})
+        return all(stages)
+    finally:
+        env.close()
+
+
+def record(
+    task: Annotated[str, typer.Option("--task", help="Task id, e.g. tabletop/occlusion-search-v0.")],
+    out: Annotated[Path, typer.Option("--out", help="Output .mp4 file.")],
+    seed: Annotated[int, typer.Option("--seed", help="Episode seed.")] = 0,
+    wrist: Annotated[bool, typer.Option("--wrist/--no-wrist", help="Put the wrist view beside the agent view.")] = True,
+    failures: Annotated[bool, typer.Option("--failures/--no-failures", help="Inject the executor's failures.")] = False,
+    image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
+) -> None:
+    """Write a video of the reference episode of (task, seed)."""
+    from harnesswam.envs.tabletop.tasks import get_task
+
+    task_id = get_task(task).id
+    _check_image_size(image_size)
+    if out.suffix.lower() != ".mp4":
+        raise UserError(f"--out must name an .mp4 file, got {out}")
+    if out.is_dir():
+        raise UserError(f"--out {out} is a directory")
+    steps, stages = write_video(task_id, seed, out, wrist=wrist, failures=_failures(failures), image_size=image_size)
+    verdict = "complete" if all(stages) else "incomplete"
+    print(f"wrote {out}: {steps} frames at 20 fps; stages {''.join('1' if s else '0' for s in stages)} ({verdict})")
+
+
+def write_video(task_id: str, seed: int, out: Path, *, wrist: bool, failures: Any,
+                image_size: int) -> tuple[int, tuple[bool, ...]]:
+    """Render a reference episode into `out` (written to a temporary file, renamed when complete)."""
+    import imageio.v2 as imageio
+
+    from harnesswam.envs.tabletop.rollout import StepRecord, make_env_and_executor, run_reference
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".mp4", dir=out.parent)
+    os.close(fd)
+    env, executor = make_env_and_executor(task_id, seed, failures=failures, render=True, image_size=image_size)
+    steps = 0
+    try:
+        with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=20, codec="libx264", pixelformat="yuv420p",
+                                quality=None, macro_block_size=1, ffmpeg_log_level="error",
+                                output_params=["-crf", "20", "-preset", "veryfast"]) as video:
+            for rec in run_reference(env, executor, retries=DEMO_RETRIES if failures.enabled else 0):
+                if isinstance(rec, StepRecord):
+                    frame = np.hstack([rec.obs.agent_rgb, rec.obs.wrist_rgb]) if wrist else rec.obs.agent_rgb
+                    video.append_data(frame)
+                    steps += 1
+            last = env.observe()
+            video.append_data(np.hstack([last.agent_rgb, last.wrist_rgb]) if wrist else last.agent_rgb)
+        os.replace(tmp, out)
+        return steps + 1, env.subtask_status()
+    finally:
+        env.close()
+        Path(tmp).unlink(missing_ok=True)

@@ -28,7 +28,7 @@ PLAN_FORMAT = "harnesswam.plan/v1"
 IN_TARGETS = ("bowl", "bin", *DRAWERS)  # receptacles "in"; plates and the table are "on"
 # Mean control steps per skill of the scripted executor (measured over the reference rollouts of every task,
 # seeds 0-4, failures off); used to sanity-check budgets, never to score anything.
-SKILL_STEPS: Mapping[str, int] = {"go_home": 50, "pick": 80, "place": 80, "open": 105, "close": 95, "press": 75}
+SKILL_STEPS: Mapping[str, int] = {"go_home": 50, "pick": 80, "place": 80, "open": 105, "close": 95, "press": 90}
 
 
 def relation(target: str) -> str:

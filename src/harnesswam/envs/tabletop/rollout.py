@@ -1,0 +1,159 @@
+"""Run a task's reference decomposition through the scripted executor: demonstrations and suite self-checks.
+
+Motor nodes run in dependency order; each becomes one skill: its canonical prompt goes to `executor.reset`,
+then the env is stepped with `executor.infer(obs)` chunks until the executor reports done/failed, or the
+per-skill step cap or the task budget runs out. Cognitive nodes (`observe`) take no control steps. The skill
+outcome comes from the executor's oracle status, which only demonstrations and tests may read.
+
+A failed skill is retried up to `retries` times (a failed `place` whose object was dropped re-runs its `pick`
+first), so demonstrations with injected failures contain failure segments followed by recoveries.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from harnesswam.skills.capabilities import CapabilityProfile
+from harnesswam.types import Observation
+
+DEFAULT_SKILL_STEPS = 400  # control steps one skill may take before it is cut off (outcome "timeout")
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One control step: the observation the action was computed from, and the action sent."""
+
+    obs: Observation  # frame t (before the action)
+    action: np.ndarray  # (8,) float64 as sent to env.step
+    skill: int  # index of the running skill segment
+
+
+@dataclass(frozen=True)
+class SkillSegment:
+    """One skill execution: frames start..end (inclusive) of the episode; end < start if it took no step."""
+
+    node_id: str
+    prompt: str
+    start: int
+    end: int
+    outcome: str  # "success", the executor's failure kind, "timeout", "budget" or "unknown_prompt"
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """What one reference episode achieved."""
+
+    task_id: str
+    seed: int
+    instruction: str
+    segments: tuple[SkillSegment, ...]
+    stages: tuple[bool, ...]  # psi_1..psi_K after the last step
+    steps: int
+
+    @property
+    def success(self) -> bool:
+        return all(self.stages)
+
+
+def motor_order(plan: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The plan's nodes in dependency order (stable: plan order among ready nodes)."""
+    nodes, done, order = list(plan["nodes"]), set(), []
+    while len(order) < len(nodes):
+        ready = [n for n in nodes if n["id"] not in done and all(d in done for d in n["deps"])]
+        if not ready:
+            raise ValueError("reference plan has a dependency cycle or a missing dependency")
+        order.append(ready[0])
+        done.add(ready[0]["id"])
+    return order
+
+
+def skill_prompt(profile: CapabilityProfile, node: Mapping[str, Any]) -> str:
+    """The canonical prompt of a motor node."""
+    return profile.render_prompt(node["op"], node["args"])
+
+
+def run_reference(env: Any, executor: Any, profile: CapabilityProfile | None = None, *,
+                  max_skill_steps: int = DEFAULT_SKILL_STEPS, retries: int = 0) -> Iterator[StepRecord | SkillSegment]:
+    """Execute the current episode's reference plan (`env` already reset); yield every step and each finished
+    skill segment in order. Stops early when the task's step budget is spent."""
+    profile = profile or CapabilityProfile.scripted_tabletop()
+    plan, obs = env.reference_plan(), env.observe()
+    motor = [n for n in motor_order(plan) if n["kind"] == "motor"]
+    queue: list[tuple[dict[str, Any], int]] = [(n, 0) for n in motor]  # (node, attempts so far)
+    previous_pick: dict[str, dict[str, Any]] = {}
+    segment = 0
+    while queue:
+        node, attempts = queue.pop(0)
+        if node["op"] == "pick":
+            previous_pick[node["args"]["object"]] = node
+        prompt, start = skill_prompt(profile, node), obs.step
+        outcome = "budget"
+        executor.reset(prompt)
+        while obs.step - start < max_skill_steps and obs.step < env.step_budget:
+            outcome = _outcome(executor.status)
+            if outcome is not None:
+                break
+            for action in executor.infer(obs).actions:
+                yield StepRecord(obs, np.asarray(action, dtype=np.float64), segment)
+                obs = env.step(action)
+                if _outcome(executor.status) is not None or obs.step >= env.step_budget:
+                    break
+        else:
+            outcome = _outcome(executor.status) or ("timeout" if obs.step - start >= max_skill_steps else "budget")
+        yield SkillSegment(node["id"], prompt, start, obs.step - 1, outcome)
+        segment += 1
+        if outcome == "budget":
+            return
+        if outcome != "success" and attempts < retries:
+            redo = [(node, attempts + 1)]
+            held = node["args"].get("object")
+            if node["op"] == "place" and held in previous_pick and env.symbolic_state().holding != held:
+                redo.insert(0, (previous_pick[held], attempts + 1))
+            queue[:0] = redo
+
+
+def _outcome(status: Any) -> str | None:
+    """The segment outcome for a finished executor status, None while it runs."""
+    match status.phase:
+        case "done":
+            return "success"
+        case "failed":
+            return str(status.failure or "failed")
+        case "unknown_prompt":
+            return "unknown_prompt"
+        case _:
+            return None
+
+
+def run_episode(task_id: str, seed: int, *, failures: Any = None, render: bool = False, image_size: int = 256,
+                max_skill_steps: int = DEFAULT_SKILL_STEPS, retries: int = 0) -> RolloutResult:
+    """Reset a fresh env on (`task_id`, `seed`), run the reference plan and report stages and segments."""
+    env, executor = make_env_and_executor(task_id, seed, failures=failures, render=render, image_size=image_size)
+    try:
+        segments = [r for r in run_reference(env, executor, max_skill_steps=max_skill_steps, retries=retries)
+                    if isinstance(r, SkillSegment)]
+        return RolloutResult(task_id, seed, env.instruction, tuple(segments), env.subtask_status(), env.step_index)
+    finally:
+        env.close()
+
+
+def make_env_and_executor(task_id: str, seed: int, *, failures: Any = None, render: bool = False,
+                          image_size: int = 256) -> tuple[Any, Any]:
+    """A reset `TabletopEnv` and a `ScriptedExecutor` on it (failures off unless a `FailureConfig` is given)."""
+    from harnesswam.envs.tabletop.env import TabletopEnv
+    from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
+
+    env = TabletopEnv(task_id, image_size=image_size, render=render)
+    env.reset(seed)
+    executor = ScriptedExecutor(env, CapabilityProfile.scripted_tabletop(), failures=failures or FailureConfig.off(),
+                                seed=seed)
+    return env, executor
+
+
+def segments_summary(segments: Sequence[SkillSegment]) -> str:
+    """ "pick up the red cube: success (0-61); ..." for messages."""
+    return "; ".join(f"{s.prompt}: {s.outcome} ({s.start}-{s.end})" for s in segments)

@@ -1,0 +1,87 @@
+"""`harnesswam demos` and `harnesswam record` end to end on short episodes, and their bad-input errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harnesswam.cli import main
+from harnesswam.data.lerobot import LeRobotDataset, read_video
+from harnesswam.envs.tabletop.rollout import motor_order
+from harnesswam.envs.tabletop.tasks import get_task
+from harnesswam.skills.capabilities import CapabilityProfile
+
+SIZE = 32
+TASK = "tabletop/sequence-refill-v0"
+
+
+def _reference_prompts(task_id: str, seed: int) -> list[str]:
+    plan = get_task(task_id).sample(np.random.default_rng(seed)).reference_plan
+    profile = CapabilityProfile.scripted_tabletop()
+    return [profile.render_prompt(n["op"], n["args"]) for n in motor_order(plan) if n["kind"] == "motor"]
+
+
+@pytest.mark.slow
+def test_demos_writes_a_readable_dataset_with_skill_segments(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "demos"
+    code = main(["demos", "--episodes", "2", "--out", str(out), "--tasks", f"{TASK},tabletop/counting-press-v0",
+                 "--seed", "3", "--no-failures", "--image-size", str(SIZE)])
+    assert code == 0, capsys.readouterr().err
+    assert "wrote 2 episodes (2 complete" in capsys.readouterr().out
+    ds = LeRobotDataset(out)
+    assert len(ds.episodes) == 2 and ds.fps == 20
+    for i, (task_id, seed) in enumerate([(TASK, 3), ("tabletop/counting-press-v0", 4)]):
+        meta = ds.episodes[i]
+        assert meta.task == get_task(task_id).sample(np.random.default_rng(seed)).instruction
+        assert [s.prompt for s in meta.segments] == _reference_prompts(task_id, seed)
+        assert all(s.outcome == "success" for s in meta.segments)
+        assert meta.segments[0].start == 0 and meta.segments[-1].end == meta.length - 1
+        frames = ds.load_episode(i)
+        assert frames.agent.shape == (meta.length, SIZE, SIZE, 3) and frames.wrist.shape == frames.agent.shape
+        assert frames.agent.std() > 5, "rendered frames, not blanks"
+        assert not np.array_equal(frames.agent[0], frames.agent[-1]), "the scene changes"
+        assert np.all((frames.state[:, 7] >= -0.01) & (frames.state[:, 7] <= 1.01)), "gripper opening in [0, 1]"
+        assert np.abs(np.diff(frames.state[:, :7], axis=0)).max() < 0.2, "joint states are a continuous trajectory"
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["total_frames"] == sum(e.length for e in ds.episodes)
+
+
+@pytest.mark.slow
+def test_record_writes_a_side_by_side_video(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "videos" / "refill.mp4"
+    assert main(["record", "--task", TASK, "--seed", "0", "--out", str(out), "--image-size", str(SIZE)]) == 0
+    printed = capsys.readouterr().out
+    assert "(complete)" in printed
+    frames = read_video(out, 0, 10_000)
+    assert len(frames) == int(printed.split(": ")[1].split()[0]) and frames[0].shape == (SIZE, 2 * SIZE, 3)
+    assert list(out.parent.iterdir()) == [out], "no temporary file left behind"
+
+
+def test_unknown_task_exits_2_with_a_suggestion(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["record", "--task", "tabletop/sequence-refil-v0", "--out", str(tmp_path / "x.mp4")]) == 2
+    assert "did you mean 'tabletop/sequence-refill-v0'" in capsys.readouterr().err
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--tasks", "tabletop/countng-bin-v0"]) == 2
+    assert "tabletop/counting-bin-v0" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists() and not (tmp_path / "x.mp4").exists()
+
+
+def test_existing_output_and_bad_options_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    assert main(["demos", "--episodes", "1", "--out", str(out)]) == 2
+    assert "already exists and is not empty" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    assert main(["demos", "--episodes", "0", "--out", str(tmp_path / "a")]) == 2
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "b"), "--family", "transfer",
+                 "--tasks", TASK]) == 2
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "c"), "--family", "juggling"]) == 2
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--image-size", "15"]) == 2
+    assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.gif")]) == 2
+    err = capsys.readouterr().err
+    for words in ("at least 1", "not both", "unknown task family", "even number", ".mp4"):
+        assert words in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["full"]

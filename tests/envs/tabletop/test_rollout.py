@@ -1,0 +1,53 @@
+"""Reference decompositions through the real scripted executor in the real simulator, failures off."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from harnesswam.envs.tabletop.rollout import (
+    SkillSegment,
+    StepRecord,
+    make_env_and_executor,
+    motor_order,
+    run_episode,
+    run_reference,
+    segments_summary,
+)
+from harnesswam.envs.tabletop.tasks import TASKS
+
+SEEDS = range(5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task_id", sorted(TASKS))
+def test_reference_plan_completes_every_task_on_five_seeds(task_id: str) -> None:
+    for seed in SEEDS:
+        result = run_episode(task_id, seed)
+        why = f"{task_id} seed {seed}: stages {result.stages}; {segments_summary(result.segments)}"
+        assert all(s.outcome == "success" for s in result.segments), why
+        assert result.success, why
+        assert result.steps * 1.5 <= TASKS[task_id].step_budget, f"budget too tight: {result.steps} steps; {why}"
+
+
+def test_records_and_segments_tile_the_episode() -> None:
+    env, executor = make_env_and_executor("tabletop/counting-press-interleaved-v0", 1)
+    try:
+        plan = env.reference_plan()
+        records = list(run_reference(env, executor))
+        steps = [r for r in records if isinstance(r, StepRecord)]
+        segments = [r for r in records if isinstance(r, SkillSegment)]
+        motor = [n for n in motor_order(plan) if n["kind"] == "motor"]
+        assert [s.node_id for s in segments] == [n["id"] for n in motor], "one segment per motor node, in order"
+        assert [r.obs.step for r in steps] == list(range(len(steps))) == list(range(env.step_index))
+        assert segments[0].start == 0 and segments[-1].end == len(steps) - 1
+        assert all(b.start == a.end + 1 for a, b in itertools.pairwise(segments))
+        for seg in segments:
+            assert {r.skill for r in steps[seg.start : seg.end + 1]} == {segments.index(seg)}
+        assert segments[0].prompt == "press the button" and segments[-1].prompt == "press the button"
+        assert all(r.action.shape == (8,) and np.isfinite(r.action).all() for r in steps)
+        assert all(env.subtask_status())
+    finally:
+        env.close()
