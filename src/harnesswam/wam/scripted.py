@@ -162,10 +162,10 @@ class ScriptedExecutor:
             return
         self._precondition_ok = precondition
         self._script = script
-        if self._injected == "stall":
-            self._stall_at = int(self._rng.integers(1, len(script)))
-        else:
-            self._stall_at = None
+        self._stall_at = None
+        if self._injected == "stall":  # before (or at) the segment that has the skill's effect
+            effect = next((i for i, s in enumerate(script) if i > 0 and s.tag in _EFFECT_TAGS), len(script) - 1)
+            self._stall_at = int(self._rng.integers(1, effect + 1))
         self._phase = "running"
 
     def infer(self, obs: Observation) -> ActionChunk:
@@ -318,6 +318,7 @@ class ScriptedExecutor:
         return False
 
 
+_EFFECT_TAGS = ("grip", "pull", "press", "home")  # segments that change the world (a stall comes before them)
 _DEFAULT_FAILURE = {"pick": "missed_grasp", "place": "drop", "open": "partial_open", "close": "stall",
                     "press": "stall", "go_home": "stall"}  # fmt: skip
 

@@ -42,7 +42,8 @@ class TabletopGymEnv(gymnasium.Env):
 
     @staticmethod
     def _to_dict(obs: Observation) -> dict[str, np.ndarray]:
-        return {"agent": obs.agent_rgb, "wrist": obs.wrist_rgb, "q": np.clip(obs.q, -np.pi, np.pi),
+        # fresh arrays on every call (render=False frames are one shared read-only array); joints stay in +-2.9 rad
+        return {"agent": obs.agent_rgb.copy(), "wrist": obs.wrist_rgb.copy(), "q": np.clip(obs.q, -np.pi, np.pi),
                 "u": np.array([obs.u], dtype=np.float64)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:

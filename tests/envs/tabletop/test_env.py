@@ -1,0 +1,156 @@
+"""TabletopEnv: determinism, the safety invariant, drive_to, stage latching and the gymnasium face."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from harnesswam.envs.base import Env
+from harnesswam.envs.tabletop import scene as S
+from harnesswam.envs.tabletop.env import (
+    JOINT_HI,
+    JOINT_LO,
+    MAX_GRIPPER_DELTA,
+    MAX_JOINT_DELTA,
+    TabletopEnv,
+    gym_id,
+    make_gym_env,
+    register_gym_envs,
+)
+from harnesswam.errors import UserError
+from harnesswam.types import EmbodimentState
+
+from .conftest import LocationStage, SceneTask
+
+
+def _rollout(env: TabletopEnv, seed: int, steps: int = 15) -> list:
+    obs = [env.reset(seed)]
+    rng = np.random.default_rng(123)
+    for _ in range(steps):
+        obs.append(env.step(np.append(np.array(S.HOME_Q) + rng.normal(0, 0.3, 7), rng.uniform())))
+    return obs
+
+
+def test_env_satisfies_the_protocol_and_starts_at_home() -> None:
+    env = TabletopEnv(SceneTask(), render=False, image_size=32)
+    obs = env.reset(seed=0)
+    assert isinstance(env, Env)
+    assert obs.step == 0 and obs.agent_rgb.shape == (32, 32, 3) and obs.agent_rgb.dtype == np.uint8
+    assert not obs.agent_rgb.any() and not obs.agent_rgb.flags.writeable  # render=False: read-only zero frames
+    assert np.allclose(obs.q, S.HOME_Q, atol=0.01) and obs.u == pytest.approx(1.0, abs=0.02)
+    assert env.instruction == SceneTask().instruction and env.step_budget == SceneTask().step_budget
+    assert env.embodiment_state().q == pytest.approx(tuple(obs.q))
+
+
+def test_same_seed_gives_identical_observations_and_another_seed_does_not() -> None:
+    env = TabletopEnv(SceneTask(), render=True, image_size=64)
+    try:
+        a, b, c = _rollout(env, 3), _rollout(env, 3), _rollout(env, 4)
+    finally:
+        env.close()
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x.agent_rgb, y.agent_rgb) and np.array_equal(x.wrist_rgb, y.wrist_rgb)
+        assert np.array_equal(x.q, y.q) and x.u == y.u
+    assert a[0].agent_rgb.any()
+    assert not np.array_equal(a[0].agent_rgb, c[0].agent_rgb)  # a different seed places the objects elsewhere
+
+
+def test_every_action_is_clipped_to_limits_and_rate_before_the_simulator() -> None:
+    env = TabletopEnv(SceneTask(), render=False)
+    env.reset(seed=0)
+    data = env.physics.data
+    rng = np.random.default_rng(0)
+    prev_q, prev_u = data.ctrl[:7].copy(), env.last_command[7]
+    for k in range(60):
+        wild = rng.normal(0, 50, 8) if k % 3 else np.where(rng.uniform(size=8) < 0.5, -1e6, 1e6)
+        env.step(wild)
+        q, u = data.ctrl[:7].copy(), env.last_command[7]
+        assert np.all(q >= JOINT_LO - 1e-12) and np.all(q <= JOINT_HI + 1e-12)
+        assert np.max(np.abs(q - prev_q)) <= MAX_JOINT_DELTA + 1e-12
+        assert 0.0 <= u <= 1.0 and abs(u - prev_u) <= MAX_GRIPPER_DELTA + 1e-12
+        assert np.allclose(data.ctrl[7:], u * S.FINGER_TRAVEL)
+        prev_q, prev_u = q, u
+    assert not any(int(w.number) for w in data.warning)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(7), np.full(8, np.nan), np.array([0, 0, 0, 0, 0, 0, np.inf, 0.5])])
+def test_malformed_actions_are_user_errors(bad: np.ndarray) -> None:
+    env = TabletopEnv(SceneTask(), render=False)
+    env.reset(seed=0)
+    with pytest.raises(UserError, match="action"):
+        env.step(bad)
+
+
+def test_stepping_before_reset_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="reset"):
+        TabletopEnv(SceneTask(), render=False).step(np.zeros(8))
+
+
+def test_drive_to_returns_to_a_saved_state_and_leaves_the_scene_alone() -> None:
+    env = TabletopEnv(SceneTask(), render=False)
+    env.reset(seed=2)
+    saved = env.embodiment_state()
+    away = np.array(S.HOME_Q) + np.array([0.4, -0.2, 0.3, -0.3, 0.2, 0.2, -0.5])
+    for _ in range(15):
+        env.step(np.append(away, 0.3))
+    assert max(abs(a - b) for a, b in zip(env.embodiment_state().q, saved.q, strict=True)) > 0.3
+    objects_before = env.symbolic_state().object_pos
+    obs = env.drive_to(saved, max_steps=60)
+    now = env.embodiment_state()
+    assert max(abs(a - b) for a, b in zip(now.q, saved.q, strict=True)) < 0.01
+    assert abs(now.u - saved.u) < 0.03 and obs.step < 15 + 60
+    for oid, p in env.symbolic_state().object_pos.items():
+        assert np.allclose(p, objects_before[oid], atol=1e-3), oid
+    assert env.drive_to(saved, max_steps=10).step == obs.step  # already there: no step taken
+
+
+def test_drive_to_stops_at_max_steps() -> None:
+    env = TabletopEnv(SceneTask(), render=False)
+    env.reset(seed=0)
+    far = EmbodimentState(q=tuple(np.array(S.HOME_Q) + 1.0), u=0.0)
+    assert env.drive_to(far, max_steps=3).step == 3
+
+
+def test_stages_are_latched_once_true() -> None:
+    task = SceneTask(stages_fn=lambda: (LocationStage("green_cube", "bin"), LocationStage("red_cube", "plate")))
+    env = TabletopEnv(task, render=False)
+    env.reset(seed=0)
+    assert env.subtask_status() == (True, False)
+    model, data = env.physics
+    adr = model.joint("green_cube_free").qposadr[0]
+    data.qpos[adr : adr + 3] = (0.67, 0.14, 0.3)  # lift it out of the bin (test only): it stays latched
+    env.step(env.last_command)
+    assert env.symbolic_state().location["green_cube"] != "bin"
+    assert env.subtask_status() == (True, False)
+
+
+def test_unknown_task_id_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="unknown task"):
+        TabletopEnv("tabletop/no-such-task-v0", render=False)
+
+
+def test_gymnasium_wrapper_passes_the_env_checker() -> None:
+    env = make_gym_env(SceneTask(), image_size=32, render=False)
+    with pytest.warns(UserWarning, match="symmetric"):  # joint-limit actions are not normalized, on purpose
+        check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=5)
+    assert env.observation_space.contains(obs) and "instruction" in info
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert reward in (0.0, 0.5, 1.0) and info["subtask_status"] == env.unwrapped.env.subtask_status()
+    assert not terminated and not truncated
+    env.close()
+
+
+def test_gymnasium_ids_are_registered_for_every_task() -> None:
+    tasks = pytest.importorskip("harnesswam.envs.tabletop.tasks")
+    ids = register_gym_envs()
+    assert set(ids) == {gym_id(t) for t in tasks.TASKS}
+    assert all(i.startswith("harnesswam/tabletop-") for i in ids)
+    env = gymnasium.make(ids[0], render=False, image_size=32)
+    obs, _ = env.reset(seed=0)
+    assert obs["agent"].shape == (32, 32, 3)
+    env.close()
+    with pytest.raises(UserError):
+        gym_id("libero/foo-v0")

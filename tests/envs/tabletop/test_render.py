@@ -1,0 +1,109 @@
+"""Headless GL selection, render settings, and occlusion on rendered frames (segmentation and colour masks)."""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from harnesswam.envs.tabletop import render as R
+from harnesswam.envs.tabletop.env import TabletopEnv
+from harnesswam.envs.tabletop.spec import COLORS
+from harnesswam.errors import UserError
+from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
+
+from .conftest import SceneTask, standard_scene
+
+
+def _run(env: TabletopEnv, ex: ScriptedExecutor, prompt: str, max_chunks: int = 40) -> None:
+    ex.reset(prompt)
+    obs = env.observe()
+    for _ in range(max_chunks):
+        if ex.status.phase != "running":
+            break
+        for a in ex.infer(obs).actions:
+            obs = env.step(a)
+    assert ex.status.phase == "done", (prompt, ex.status)
+
+
+def _pixels(env: TabletopEnv, body: str, camera: str = "agentview") -> int:
+    model, data = env.physics
+    return int((env.renderer.segmentation(data, camera) == model.body(body).id).sum())
+
+
+def _colour_pixels(rgb: np.ndarray, color: str, tol: float = 0.12) -> int:
+    ref = np.array(COLORS[color])
+    norm = rgb.astype(float) / 255.0
+    chroma = norm / np.maximum(norm.sum(-1, keepdims=True), 1e-6)  # brightness-free colour
+    return int((np.linalg.norm(chroma - ref / ref.sum(), axis=-1) < tol).sum())
+
+
+@pytest.fixture(scope="module")
+def drawer_env():
+    env = TabletopEnv(SceneTask(scene_fn=lambda r: standard_scene(r, "middle_drawer")), render=True, image_size=128)
+    yield env
+    env.close()
+
+
+def test_explicit_mujoco_gl_is_respected(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert R.select_gl_backend() == "osmesa"
+
+
+def test_egl_probe_finds_the_machine_backend() -> None:
+    assert R._egl_works()  # this image ships Mesa's EGL (llvmpipe)
+
+
+def test_missing_backends_name_the_debian_packages(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delitem(sys.modules, "mujoco", raising=False)  # as before the first import of mujoco
+    monkeypatch.setattr(R, "_egl_works", lambda: False)  # as on a machine without libEGL / Mesa
+    monkeypatch.setattr(R, "_osmesa_works", lambda: False)
+    with pytest.raises(UserError) as err:
+        R.select_gl_backend()
+    for pkg in (*R.EGL_PACKAGES, *R.OSMESA_PACKAGES):
+        assert pkg in str(err.value)
+    assert R.select_gl_backend(required=False) is None
+
+
+def test_mujoco_imported_before_the_backend_is_chosen_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "mujoco", sys.modules.get("mujoco") or types.ModuleType("mujoco"))
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    with pytest.raises(UserError, match="MUJOCO_GL"):
+        R.select_gl_backend()
+
+
+def test_frames_are_uint8_of_the_configured_size_with_fast_settings(drawer_env: TabletopEnv) -> None:
+    obs = drawer_env.reset(seed=0)
+    assert obs.agent_rgb.shape == obs.wrist_rgb.shape == (128, 128, 3) and obs.agent_rgb.dtype == np.uint8
+    model = drawer_env.physics.model
+    assert model.vis.quality.offsamples == 0 and not model.light_castshadow.any()
+    assert obs.agent_rgb.std() > 10 and obs.wrist_rgb.std() > 10  # real images, not blank
+
+
+def test_object_in_closed_drawer_is_invisible_until_the_robot_opens_it(drawer_env: TabletopEnv) -> None:
+    drawer_env.reset(seed=1)
+    assert drawer_env.symbolic_state().location["blue_cylinder"] == "middle_drawer"
+    assert _pixels(drawer_env, "blue_cylinder") == 0
+    assert _colour_pixels(drawer_env.observe().agent_rgb, "blue") == 0
+    _run(drawer_env, ScriptedExecutor(drawer_env, failures=FailureConfig.off()), "open the middle drawer")
+    assert drawer_env.symbolic_state().location["blue_cylinder"] == "middle_drawer"
+    assert _pixels(drawer_env, "blue_cylinder") > 20
+    assert _colour_pixels(drawer_env.observe().agent_rgb, "blue") > 10
+
+
+def test_object_in_the_bin_is_invisible_from_the_agent_view_until_taken_out(drawer_env: TabletopEnv) -> None:
+    drawer_env.reset(seed=2)
+    assert drawer_env.symbolic_state().location["green_cube"] == "bin"
+    assert _pixels(drawer_env, "green_cube") == 0
+    _run(drawer_env, ScriptedExecutor(drawer_env, failures=FailureConfig.off()), "pick up the green cube")
+    assert _pixels(drawer_env, "green_cube") > 20
+
+
+def test_renderer_close_is_idempotent() -> None:
+    env = TabletopEnv(SceneTask(), render=True, image_size=32)
+    env.reset(seed=0)
+    env.close()
+    env.close()

@@ -1,0 +1,107 @@
+"""Every scene variant compiles and steps one simulated second under random actions without a MuJoCo warning."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+from harnesswam.envs.tabletop import scene as S
+from harnesswam.envs.tabletop.env import TabletopEnv
+from harnesswam.envs.tabletop.spec import (
+    CONTAINER_SLOTS,
+    DRAWERS,
+    OBJECT_SLOTS,
+    ContainerSpec,
+    ObjectSpec,
+    SceneSpec,
+)
+
+from .conftest import SceneTask, standard_scene
+
+THREE = ("red", "blue", "green")
+KINDS = ("plate", "bowl", "bin")
+
+
+def _variants() -> dict[str, SceneSpec]:
+    rng = np.random.default_rng(0)
+    out = {f"standard-{d}": standard_scene(rng, d) for d in DRAWERS}
+    out["drawer-open"] = standard_scene(rng, "top_drawer", opening=1.0)
+    out["bare"] = SceneSpec(objects=(ObjectSpec("red_cube", "red", "cube", xy=OBJECT_SLOTS["o0"]),))
+    out["crowded"] = SceneSpec(
+        objects=(
+            ObjectSpec("red_cube", "red", "cube", inside="bowl"),
+            ObjectSpec("green_cube", "green", "cube", inside="bowl"),
+            ObjectSpec("blue_cube", "blue", "cube", inside="plate"),
+            ObjectSpec("yellow_cube", "yellow", "cube", inside="bin"),
+            ObjectSpec("purple_cylinder", "purple", "cylinder", inside="bottom_drawer"),
+            ObjectSpec("orange_cylinder", "orange", "cylinder", inside="bottom_drawer"),
+        ),
+        containers=tuple(ContainerSpec(k, k, CONTAINER_SLOTS[s]) for k, s in zip(KINDS, CONTAINER_SLOTS, strict=True)),
+        drawer_opening={"middle_drawer": 0.5},
+        button=True,
+    )
+    return out
+
+
+def _registered_scenes() -> dict[str, SceneSpec]:
+    try:
+        tasks = importlib.import_module("harnesswam.envs.tabletop.tasks")
+    except ModuleNotFoundError:
+        return {}
+    return {tid: t.sample(np.random.default_rng(0)).scene for tid, t in tasks.TASKS.items()}
+
+
+SCENES = _variants() | _registered_scenes()
+
+
+def _no_warnings(env: TabletopEnv) -> list[int]:
+    return [int(w.number) for w in env.physics.data.warning]
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_scene_compiles_and_steps_one_second_under_random_actions(name: str) -> None:
+    spec = SCENES[name]
+    env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
+    env.reset(seed=1)
+    rng = np.random.default_rng(7)
+    lo, hi = np.append(S.JOINT_LIMITS, [[0, 1]], axis=0).T
+    for _ in range(20):  # 20 control steps x 50 ms = 1 s
+        env.step(rng.uniform(lo, hi))
+    assert env.physics.data.time == pytest.approx(1.0 + 100 * 0.002, abs=1e-9)
+    assert not any(_no_warnings(env)), f"{name}: MuJoCo warnings {_no_warnings(env)}"
+    assert np.all(np.isfinite(env.physics.data.qpos))
+
+
+def test_objects_start_where_the_spec_says() -> None:
+    spec = _variants()["crowded"]
+    env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
+    env.reset(seed=0)
+    loc = env.symbolic_state().location
+    assert loc == {"red_cube": "bowl", "green_cube": "bowl", "blue_cube": "plate", "yellow_cube": "bin",
+                   "purple_cylinder": "bottom_drawer", "orange_cylinder": "bottom_drawer"}
+    assert env.symbolic_state().drawer_opening["middle_drawer"] == pytest.approx(0.5, abs=0.01)
+    assert env.symbolic_state().holding is None and env.symbolic_state().gripper_opening == pytest.approx(1.0, abs=0.02)
+
+
+def test_home_pose_points_the_tool_straight_down_at_transit_height() -> None:
+    env = TabletopEnv(SceneTask(), render=False)
+    env.reset(seed=0)
+    m, d = env.physics
+    assert np.allclose(d.site_xpos[m.site("tcp").id], (0.45, 0.0, 0.30), atol=2e-3)
+    assert np.allclose(d.site_xmat[m.site("tcp").id].reshape(3, 3) @ [0, 0, 1], (0, 0, -1), atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        (SceneSpec(objects=(ObjectSpec("red_cube", "red", "cube", inside="bowl"),)), "unknown container"),
+        (SceneSpec(objects=(ObjectSpec("red_cube", "red", "cube", xy=(0.5, 0)),) * 2), "duplicate"),
+        (SceneSpec(objects=tuple(ObjectSpec(f"{c}_cube", c, "cube", inside="top_drawer") for c in THREE)), "at most 2"),
+        (SceneSpec(objects=(), drawer_opening={"top_drawer": 1.5}), "drawer_opening"),
+    ],
+)
+def test_invalid_scene_specs_are_rejected_by_name(spec: SceneSpec, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        S.build_scene(spec)
