@@ -29,7 +29,8 @@ VALUES = ["red_cube", "blue_cylinder", "plate", "bowl", "top_drawer", "middle_dr
 CONDS = ["holding(red_cube)", "free_gripper()", "open(top_drawer)", "not closed(middle_drawer)",
          "in(red_cube, top_drawer)", "on(blue_cylinder, plate)", "count(button, 1)", "visible(?d)", "bad(("]
 
-OBJECTS, DRAWERS = ["red_cube", "blue_cylinder", "the cube", "?x"], ["top_drawer", "middle_drawer", "bottom_drawer", "?d"]
+OBJECTS = ["red_cube", "blue_cylinder", "the cube", "?x"]
+DRAWERS = ["top_drawer", "middle_drawer", "bottom_drawer", "?d"]
 RECV = ["plate", "bowl", "table", "middle_drawer", "?d", "the dish"]
 _O, _T, _D, _B = ("object", OBJECTS), ("target", RECV), ("target", DRAWERS), ("target", ["button"])
 ROLES_OF = {"pick": (_O,), "grab": (_O,), "place": (_O, _T), "put": (_O, _T), "open": (_D,), "close": (_D,),

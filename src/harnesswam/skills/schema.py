@@ -22,22 +22,25 @@ DECISION_FORMAT = "harnesswam.decision/v1"
 MAX_NODES = 100_000
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
-NodeId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:/\-]*$", max_length=128)]
-VarName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)]
-EntityId = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$", max_length=64)]
-Role = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$", max_length=64)]
-ArgValue = Annotated[str, StringConstraints(pattern=r"^(\?[A-Za-z_][A-Za-z0-9_]*|[^?\s][\s\S]*)$", max_length=200)]
+# Patterns end in (?!\n)$ so that Python's `$` (which also matches before a final newline) and ECMA's agree.
+NodeId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:/\-]*(?!\n)$", max_length=128)]
+VarName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z_][A-Za-z0-9_]*(?!\n)$", max_length=64)]
+EntityId = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*(?!\n)$", max_length=64)]
+Role = Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*(?!\n)$", max_length=64)]
+_ARG = r"^(?:\?[A-Za-z_][A-Za-z0-9_]*|[^?\s][\s\S]*)(?!\n)$"  # a ?variable, or text not starting with ? or space
+ArgValue = Annotated[str, StringConstraints(pattern=_ARG, max_length=200)]
 Text = Annotated[str, StringConstraints(max_length=10_000)]
 Condition = Annotated[str, StringConstraints(pattern=r"\S", max_length=500)]
 Op = Annotated[str, StringConstraints(pattern=r"\S", max_length=200)]
-Origin = Annotated[str, StringConstraints(pattern=r"^(plan|expanded:[A-Za-z0-9][A-Za-z0-9_.:/\-]*|repair:[a-z_]+)$")]
+_ORIGIN = r"^(plan|expanded:[A-Za-z0-9][A-Za-z0-9_.:/\-]*|repair:[a-z_]+)(?!\n)$"
+Origin = Annotated[str, StringConstraints(pattern=_ORIGIN)]
 TypeName = L[tuple(t.value for t in EntityType)]  # type: ignore[valid-type]
 _Int = Annotated[int, Field(ge=-(10**9), le=10**9)]
 StateValue = bool | _Int | Annotated[str, StringConstraints(max_length=200)] | None
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, regex_engine="python-re")
 
 
 class VariableModel(_Strict):
@@ -203,8 +206,24 @@ def json_schema(name: str) -> dict[str, Any]:
         from harnesswam.errors import UserError
 
         raise UserError(f"unknown schema {name!r}; choose one of {sorted(MODELS)}")
-    schema = MODELS[name].model_json_schema(mode="validation")
+    schema = _tighten(MODELS[name].model_json_schema(mode="validation"))
     return {"$schema": SCHEMA_DIALECT, "$id": f"https://harnesswam.dev/schemas/{_IDS[name]}.json", **schema}
+
+
+def _tighten(node: Any) -> Any:
+    """Key-pattern maps as pydantic validates them: the pattern constrains every key (propertyNames)."""
+    if isinstance(node, list):
+        return [_tighten(x) for x in node]
+    if not isinstance(node, dict):
+        return node
+    out = {k: _tighten(v) for k, v in node.items()}
+    patterns = out.get("patternProperties")
+    if isinstance(patterns, dict) and len(patterns) == 1:
+        (pattern, value), = patterns.items()
+        del out["patternProperties"]
+        out["propertyNames"] = {**out.get("propertyNames", {}), "pattern": pattern}
+        out["additionalProperties"] = value
+    return out
 
 
 def first_error(exc: ValidationError) -> str:

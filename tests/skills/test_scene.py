@@ -1,0 +1,72 @@
+"""Scene-state parsing: valid documents round-trip; every kind of bad input is a UserError naming the path."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from harnesswam.errors import UserError
+from harnesswam.skills.ontology import EntityType
+from harnesswam.skills.scene import SceneState
+
+
+def test_round_trip(scene: SceneState) -> None:
+    assert SceneState.from_json(scene.to_json()) == scene
+    assert scene.entities["bottom_drawer"].state["open"] is None
+    assert scene.of_type(EntityType.DRAWER) == ("top_drawer", "middle_drawer", "bottom_drawer")
+
+
+def _set(data: dict[str, Any], path: tuple[Any, ...], value: Any) -> None:
+    for key in path[:-1]:
+        data = data[key]
+    data[path[-1]] = value
+
+
+@pytest.mark.parametrize(("path", "value", "fragment"), [
+    (("format",), "harnesswam.scene/v0", "format"),
+    (("surprise",), 1, "surprise: unknown key"),
+    (("entities", "red_cube", "type"), "sofa", "entities.red_cube.type"),
+    (("entities", "Red Cube"), {"type": "object"}, "entities"),
+    (("entities", "top_drawer", "state", "open"), "yes", "entities.top_drawer.state.open"),
+    (("entities", "top_drawer", "state", "open"), 10**30, "entities.top_drawer.state.open"),
+    (("entities", "button", "state", "presses"), -1, "a count >= 0"),
+    (("entities", "plate", "state", "open"), True, "a plate has no 'open' state"),
+    (("entities", "plate", "state", "weight"), 3, "unknown state key"),
+    (("entities", "plate", "colour"), "red", "entities.plate.colour: unknown key"),
+    (("relations",), [{"predicate": "in", "subject": "red_cube", "object": "sofa"}], "relations[0].object"),
+    (("relations",), [{"predicate": "on", "subject": "red_cube", "object": "bowl"}], "a bowl takes 'in'"),
+    (("relations",), [{"predicate": "in", "subject": "plate", "object": "bowl"}], "only objects"),
+    (("relations",), [{"predicate": "in", "subject": "red_cube", "object": "bowl"},
+                      {"predicate": "on", "subject": "red_cube", "object": "plate"}], "already in 'bowl'"),
+    (("holding",), "plate", "holding"),
+    (("holding",), "red_cube", "also in 'top_drawer'"),
+    (("bindings",), {"d": "sofa"}, "bindings.d"),
+    (("entities",), [], "entities"),
+])
+def test_bad_scenes_name_the_path(scene_json: dict[str, Any], path: tuple[Any, ...], value: Any,
+                                  fragment: str) -> None:
+    _set(scene_json, path, value)
+    with pytest.raises(UserError) as info:
+        SceneState.from_json(scene_json, source="s.json")
+    message = str(info.value)
+    assert message.startswith("s.json: ") and fragment in message and "\n" not in message
+
+
+def test_not_an_object() -> None:
+    with pytest.raises(UserError, match="scene"):
+        SceneState.from_json([1, 2])
+
+
+def test_load_reports_bad_files(tmp_path: Any) -> None:
+    bad = tmp_path / "bad.json"
+    for text, fragment in [("{", "not valid JSON"), ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+                           ("1" * 5000, "unreadable JSON value")]:
+        bad.write_text(text)
+        with pytest.raises(UserError, match=fragment):
+            SceneState.load(bad)
+    bad.write_bytes(b"\xff\xfe{")
+    with pytest.raises(UserError, match="not UTF-8"):
+        SceneState.load(bad)
+    with pytest.raises(UserError, match="not found"):
+        SceneState.load(tmp_path / "missing.json")
