@@ -51,3 +51,35 @@ def test_records_and_segments_tile_the_episode() -> None:
         assert all(env.subtask_status())
     finally:
         env.close()
+
+
+@pytest.mark.xfail(strict=True, reason="TabletopEnv._update_stages ORs each stage's value with its previous one, "
+                   "so end-judged stages (exactly N presses) cannot turn false after an overshoot")
+def test_an_extra_press_makes_exactly_n_false_in_the_env() -> None:
+    env, executor = make_env_and_executor("tabletop/counting-press-v0", 0)
+    try:
+        list(run_reference(env, executor))
+        assert env.subtask_status() == (True, True)
+        executor.reset("press the button")
+        obs = env.observe()
+        while executor.status.phase == "running":
+            for action in executor.infer(obs).actions:
+                obs = env.step(action)
+        assert env.symbolic_state().button_presses == env.instance.params["n"] + 1
+        assert env.subtask_status() == (False, True)
+    finally:
+        env.close()
+
+
+def test_failed_skills_are_labelled_and_a_dropped_object_is_picked_again() -> None:
+    from harnesswam.wam.scripted import FailureConfig
+
+    always_drop = FailureConfig(missed_grasp=0.0, drop=1.0, partial_open=0.0, stall=0.0)
+    result = run_episode("tabletop/sequence-refill-v0", 0, failures=always_drop, retries=1)
+    ops = [(s.prompt.split()[0], s.outcome) for s in result.segments]
+    assert ops[:4] == [("pick", "success"), ("place", "drop"), ("pick", "success"), ("place", "drop")]
+    assert result.segments[2].prompt == result.segments[0].prompt, "the retry re-picks the dropped object"
+    assert {o for _, o in ops} <= {"success", "drop", "budget"}
+    assert not result.success
+    ends_by_budget = result.segments[-1].outcome == "budget"
+    assert ends_by_budget == (result.steps >= TASKS["tabletop/sequence-refill-v0"].step_budget)
