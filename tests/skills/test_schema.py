@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator
 
@@ -78,14 +78,35 @@ def mutated_plans(draw: st.DrawFn) -> Any:
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(doc=st.one_of(raw_plans(), mutated_plans(), json_like))
 def test_plan_schema_and_validator_agree(doc: Any) -> None:
+    """They agree on every document of valid Unicode (JSON Schema cannot say that strings hold no lone surrogate)."""
     from pydantic import ValidationError
 
+    assume(not _surrogates(doc))
     try:
         MODELS["plan"].model_validate(doc)
         accepted = True
     except ValidationError:
         accepted = False
     assert accepted == PLAN.is_valid(doc)
+
+
+def _surrogates(doc: Any) -> bool:
+    try:
+        json.dumps(doc, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError:
+        return True
+    except (TypeError, ValueError):
+        return False
+    return False
+
+
+def test_lone_surrogates_are_invalid_structure() -> None:
+    doc = {"format": "harnesswam.plan/v1", "nodes": [{"id": "n1", "op": "\ud800", "args": {}, "deps": [],
+                                                       "kind": "motor"}]}
+    scene = SceneState.load(EXAMPLES / "drawer_to_plate.scene.json")
+    result = compile_plan(doc, scene)
+    assert not result.executable and result.invalid_input and result.violations[0].node == "n1"
+    json.dumps(result.to_json())  # the verdict itself is printable as ASCII JSON
 
 
 DECISION = Draft202012Validator(json_schema("decision"))
