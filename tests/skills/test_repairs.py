@@ -59,15 +59,18 @@ def test_correct_relation(scene: SceneState) -> None:
                node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "bowl", "relation": "on"}))
     result = _compiled(doc, scene)
     assert _kinds(result) == [R.CORRECT_RELATION]
-    assert result.node("n2").args == {"object": "blue_cylinder", "target": "bowl"}
+    assert result.node("n2").args == {"object": "blue_cylinder", "target": "bowl", "relation": "in"}
     assert result.node("n2").prompt == "place the blue cylinder in the bowl"
 
 
-def test_a_correct_relation_is_dropped_from_args_without_a_repair(scene: SceneState) -> None:
+def test_a_correct_relation_is_kept_and_a_missing_one_added_without_a_repair(scene: SceneState) -> None:
     doc = plan(node("n1", "pick", args={"object": "blue_cylinder"}),
-               node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "plate", "relation": "on"}))
+               node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "plate", "relation": "on"}),
+               node("n3", "pick", deps=("n2",), args={"object": "blue_cylinder"}),
+               node("n4", "place", deps=("n3",), args={"object": "blue_cylinder", "target": "bowl"}))
     result = _compiled(doc, scene)
-    assert result.repairs == () and "relation" not in result.node("n2").args
+    assert result.repairs == ()
+    assert result.node("n2").args["relation"] == "on" and result.node("n4").args["relation"] == "in"
 
 
 def test_insert_open_before_picking_from_a_closed_drawer(scene: SceneState) -> None:

@@ -68,6 +68,8 @@ def normalize_nodes(model: PlanModel, scene: SceneState, profile: CapabilityProf
             last_of[node.id] = made[-1].id
     for w in works:
         w.deps = [last_of.get(d, d) for d in w.deps]  # a dependency on a composite means on its last step
+        if w.op == "place" and "target" in w.args:
+            _set_relation(ctx, w)
     return works, ctx.repairs, ctx.violations
 
 
@@ -170,6 +172,15 @@ def _relation(ctx: _Ctx, nid: str, op: str, stated: str, target: str) -> None:
     if expected is not None and word != expected:
         ctx.repairs.append(Repair(R.CORRECT_RELATION, nid, f"{op}: a {ttype.value} takes {expected!r}, not "
                                   f"{stated!r}"))
+
+
+def _set_relation(ctx: _Ctx, w: Work) -> None:
+    """Canonical place nodes state the relation their target's type takes (the prompt's {relation})."""
+    target = w.args["target"]
+    ttype = ctx.var_types.get(target[1:]) if target.startswith("?") else ctx.scene.entities[target].type
+    relation = relation_for(ttype) if ttype is not None else None
+    if relation is not None:
+        w.args["relation"] = relation
 
 
 def _conditions(ctx: _Ctx, n: PlanNodeModel, texts: list[str], effect: bool) -> tuple[Literal, ...]:

@@ -255,7 +255,7 @@ class _Sim:
             return None
         cap = self.profile.primitives[w.op]
         values = dict(args)
-        if "relation" in cap.roles:
+        if "relation" in cap.roles and "relation" not in values:
             values["relation"] = relation_for(self.world.types[args["target"]]) or "on"
         return self.profile.render_prompt(w.op, values)
 
