@@ -23,11 +23,25 @@ from harnesswam.envs.tabletop.spec import (
 
 @dataclass
 class LocationStage:
-    """Satisfied once `obj` is at `where`."""
+    """Latched: satisfied from the first step `obj` is at `where`."""
 
     obj: str
     where: str
-    name: str = "at"
+    name: str = "reached"
+    value: bool = False
+
+    def update(self, state: SymbolicState) -> bool:
+        self.value = self.value or state.location[self.obj] == self.where
+        return self.value
+
+
+@dataclass
+class AtNowStage:
+    """End-judged: satisfied while `obj` is at `where`."""
+
+    obj: str
+    where: str
+    name: str = "at now"
 
     def update(self, state: SymbolicState) -> bool:
         return state.location[self.obj] == self.where

@@ -22,7 +22,7 @@ from harnesswam.envs.tabletop.env import (
 from harnesswam.errors import UserError
 from harnesswam.types import EmbodimentState
 
-from .conftest import LocationStage, SceneTask
+from .conftest import AtNowStage, LocationStage, SceneTask
 
 
 def _rollout(env: TabletopEnv, seed: int, steps: int = 15) -> list:
@@ -113,17 +113,18 @@ def test_drive_to_stops_at_max_steps() -> None:
     assert env.drive_to(far, max_steps=3).step == 3
 
 
-def test_stages_are_latched_once_true() -> None:
-    task = SceneTask(stages_fn=lambda: (LocationStage("green_cube", "bin"), LocationStage("red_cube", "plate")))
+def test_stage_values_are_updated_every_step_and_reported_as_the_stages_judge() -> None:
+    task = SceneTask(stages_fn=lambda: (LocationStage("green_cube", "bin"), LocationStage("red_cube", "plate"),
+                                        AtNowStage("green_cube", "bin")))
     env = TabletopEnv(task, render=False)
     env.reset(seed=0)
-    assert env.subtask_status() == (True, False)
+    assert env.subtask_status() == (True, False, True)  # updated at reset already
     model, data = env.physics
     adr = model.joint("green_cube_free").qposadr[0]
     data.qpos[adr : adr + 3] = (0.67, 0.14, 0.3)  # lift it out of the bin (test only): it stays latched
     env.step(env.last_command)
     assert env.symbolic_state().location["green_cube"] != "bin"
-    assert env.subtask_status() == (True, False)
+    assert env.subtask_status() == (True, False, False)  # the latched stage stays true, the end-judged one not
 
 
 def test_unknown_task_id_is_a_user_error() -> None:

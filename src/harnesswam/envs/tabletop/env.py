@@ -246,7 +246,7 @@ class TabletopEnv:
     def _update_stages(self) -> None:
         self._symbolic = self._reader.read(self._step, self._presses)
         for k, stage in enumerate(self._instance.stages):
-            self._status[k] = bool(stage.update(self._symbolic)) or self._status[k]
+            self._status[k] = bool(stage.update(self._symbolic))  # stages latch themselves (or judge at the end)
 
     # ----- observation and metrics ---------------------------------------------------------------------------
     def observe(self) -> Observation:
@@ -265,7 +265,10 @@ class TabletopEnv:
         return EmbodimentState(q=tuple(float(x) for x in self._data.qpos[self._qadr]), u=self._reader.gripper_opening())
 
     def subtask_status(self) -> tuple[bool, ...]:
-        """Latched stage predicates psi_1..psi_K (simulator truth; metrics only)."""
+        """Stage predicates psi_1..psi_K as of the latest step (simulator truth; metrics only).
+
+        Each stage's `update` runs once per control step (and at reset); its latest return value is reported.
+        Stages latch themselves ("has happened") or are end-judged ("holds now", e.g. exactly N presses)."""
         self._require_episode()
         return tuple(self._status)
 
