@@ -59,17 +59,21 @@ _SEP = re.compile(r"[\s_\-]+")
 
 def canonical_ops() -> frozenset[str]:
     """Every canonical op name: primitives, cognitive ops and composites."""
+    return frozenset(_CANONICAL.values())
+
+
+def _canonical_table() -> dict[str, str]:
     o = ontology()
-    return frozenset(o.primitives) | frozenset(o.cognitive) | frozenset(COMPOSITES)
+    return {c.replace("_", " "): c for c in (*o.primitives, *o.cognitive, *COMPOSITES)}
+
+
+_CANONICAL: Mapping[str, str] = MappingProxyType(_canonical_table())  # "go home" -> "go_home"
 
 
 def normalize_operator(text: str) -> str | None:
     """The canonical op an operator expression means, or None when it is unknown."""
     key = _SEP.sub(" ", text.strip().lower()).strip(" .!")
-    canonical = {c.replace("_", " "): c for c in canonical_ops()}
-    if key in canonical:
-        return canonical[key]
-    return OP_ALIASES.get(key)
+    return _CANONICAL.get(key) or OP_ALIASES.get(key)
 
 
 class Resolution(enum.StrEnum):

@@ -79,6 +79,11 @@ class _Sim:
         self.dropped: dict[str, list[str]] = {}
         self.topo: dict[str, int] = {}
         self.binds_above: dict[str, frozenset[str]] = {}
+        self.prompts: dict[tuple[str, tuple[tuple[str, str], ...]], str] = {}  # render cache of this compile
+        self.slots: dict[tuple[int, int], int] = {}  # nodes inserted so far before each plan/expansion node
+        self.instances: dict[tuple[str, tuple[tuple[str, str], ...]], Any] = {}  # instantiated primitives
+        self.uses_variables = bool(world.var_types or bound or self.external_binds or
+                                   any(v.startswith("?") for w in works for v in w.args.values()))
 
     # -- order ----------------------------------------------------------------------------------------------------
 
@@ -109,7 +114,29 @@ class _Sim:
             self.topo[w.id] = len(self.topo)  # after any nodes inserted before w, which are its ancestors
 
     def _step(self, w: Work, allow_repairs: bool) -> None:
-        w.deps = self._redirect(w.deps)
+        w.deps = self._redirect(w.deps) if self.dropped else w.deps
+        above = self._binders_above(w) if self.uses_variables else frozenset()
+        if w.kind == "cognitive":
+            self._check(w, [x.substitute(self.subst) for x in w.pre])
+            return
+        if self.uses_variables:
+            self._check_variables(w, above)
+        args = {k: self.subst.get(v, v) for k, v in w.args.items()} if self.subst else w.args
+        if allow_repairs and self._noop(w, args):
+            return
+        if allow_repairs:
+            self._insert_missing(w, args)
+        pre, eff, term, rec = self._instantiate(w.op, args)
+        self._check(w, [*pre, *(x.substitute(self.subst) for x in w.pre)] if w.pre else pre)
+        for lit in eff:
+            self.world.apply(lit, w.id)
+        if w.eff:
+            self._declared_effects(w)
+        w.prompt = self._prompt(w, args)
+        w.term = w.term or term
+        w.rec = w.rec or rec
+
+    def _binders_above(self, w: Work) -> frozenset[str]:
         above: set[str] = set(self.external_binds)
         for d in w.deps:
             above |= self.binds_above.get(d, frozenset())
@@ -117,28 +144,19 @@ class _Sim:
             if dw is not None and dw.kind == "cognitive" and _binds(dw.op):
                 above |= {a[1:] for a in dw.args.values() if a.startswith("?")}
         self.binds_above[w.id] = frozenset(above)
-        if w.kind == "cognitive":
-            self._check(w, [x.substitute(self.subst) for x in w.pre])
-            return
-        self._check_variables(w, above)
-        args = {k: self.subst.get(v, v) for k, v in w.args.items()}
-        prim = ontology().primitives[w.op]
-        if allow_repairs and self._noop(w, args):
-            return
-        if allow_repairs:
-            self._insert_missing(w, args)
-        pre = [x.substitute(args) for x in prim.pre] + [x.substitute(self.subst) for x in w.pre]
-        self._check(w, pre)
-        for lit in prim.eff:
-            self.world.apply(lit.substitute(args), w.id)
-        self._declared_effects(w)
-        w.prompt = self._prompt(w, args)
-        if not w.term:
-            relation = relation_for(self.world.types[args["target"]]) if "target" in args and \
-                not args["target"].startswith("?") else None
-            w.term = _fill(prim.term, {**args, "relation": relation or "at"})
-        if not w.rec:
-            w.rec = prim.rec
+        return self.binds_above[w.id]
+
+    def _instantiate(self, op: str, args: Mapping[str, str]) -> tuple[list[Literal], list[Literal], str, str]:
+        """The primitive's pre, eff, term and rec for these arguments (cached within one compile)."""
+        key = (op, tuple(sorted(args.items())))
+        if key not in self.instances:
+            prim = ontology().primitives[op]
+            target = args.get("target", "")
+            relation = relation_for(self.world.types[target]) if target in self.world.types else None
+            term = _fill(prim.term, {**args, "relation": relation or "at"})
+            self.instances[key] = ([x.substitute(args) for x in prim.pre], [x.substitute(args) for x in prim.eff],
+                                   term, prim.rec)
+        return self.instances[key]
 
     def _redirect(self, deps: list[str]) -> list[str]:
         out: list[str] = []
@@ -240,7 +258,7 @@ class _Sim:
                          if entity != drawer else f"{drawer} is closed")
 
     def _insert(self, w: Work, op: str, args: dict[str, str], kind: RepairKind, why: str) -> None:
-        slot = sum(1 for x in self.works.values() if x.pos[:2] == w.pos[:2] and x.pos[2] < 0)
+        slot = self.slots[w.pos[:2]] = self.slots.get(w.pos[:2], 0) + 1
         new = Work(unique_id(f"{w.id}.{op}", self.ids), op, "motor", args, list(w.deps), required=w.required,
                    origin=f"repair:{kind.value}", pos=(w.pos[0], w.pos[1], -100 + slot))
         self.works[new.id] = new
@@ -257,7 +275,10 @@ class _Sim:
         values = dict(args)
         if "relation" in cap.roles and "relation" not in values:
             values["relation"] = relation_for(self.world.types[args["target"]]) or "on"
-        return self.profile.render_prompt(w.op, values)
+        key = (w.op, tuple(sorted(values.items())))
+        if key not in self.prompts:
+            self.prompts[key] = self.profile.render_prompt(w.op, values)
+        return self.prompts[key]
 
     def _why(self, lit: Literal) -> str:
         world, a = self.world, lit.args

@@ -59,8 +59,8 @@ class PlanNodeModel(_Strict):
     args: dict[Role, ArgValue]
     deps: Annotated[list[NodeId], Field(json_schema_extra={"uniqueItems": True})]
     kind: L["motor", "cognitive"]
-    pre: list[Condition] = []
-    eff: list[Condition] = []
+    pre: list[Condition] = Field(default_factory=list)
+    eff: list[Condition] = Field(default_factory=list)
     term: Text = ""
     rec: Text = ""
     required: bool = True
@@ -82,7 +82,7 @@ class PlanModel(_Strict):
 
     format: L["harnesswam.plan/v1"]
     instruction: Text = ""
-    variables: Annotated[list[VariableModel], Field(max_length=1000)] = []
+    variables: Annotated[list[VariableModel], Field(max_length=1000)] = Field(default_factory=list)
     nodes: Annotated[list[PlanNodeModel], Field(max_length=MAX_NODES)]
 
 
@@ -90,8 +90,8 @@ class EntityModel(_Strict):
     """One scene entity: its type, state (null = unknown) and attributes."""
 
     type: TypeName
-    state: dict[Role, StateValue] = {}
-    attributes: dict[Role, StateValue] = {}
+    state: dict[Role, StateValue] = Field(default_factory=dict)
+    attributes: dict[Role, StateValue] = Field(default_factory=dict)
 
 
 class RelationModel(_Strict):
@@ -107,9 +107,9 @@ class SceneModel(_Strict):
 
     format: L["harnesswam.scene/v1"]
     entities: Annotated[dict[EntityId, EntityModel], Field(max_length=10_000)]
-    relations: Annotated[list[RelationModel], Field(max_length=100_000)] = []
+    relations: Annotated[list[RelationModel], Field(max_length=100_000)] = Field(default_factory=list)
     holding: EntityId | None = None
-    bindings: dict[VarName, EntityId | None] = {}
+    bindings: dict[VarName, EntityId | None] = Field(default_factory=dict)
 
 
 class CompiledNodeModel(PlanNodeModel):
