@@ -163,22 +163,30 @@ class LeRobotDataset:
         if not path.is_file():
             raise UserError(f"{self.root}: video {path.relative_to(self.root)} is missing")
         start = round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * self.fps)
-        frames = read_video(path, start, length)
+        frames = read_video(path, start, length, self.fps)
         if len(frames) != length:
             raise UserError(f"{path}: expected {length} frames from frame {start}, decoded {len(frames)}")
         return np.stack(frames)
 
 
-def read_video(path: Path, start: int, count: int) -> list[np.ndarray]:
-    """Frames start .. start+count-1 of an mp4, decoded with imageio's ffmpeg plugin."""
-    imageio = require("imageio.v2", "sim")
+def read_video(path: Path, start: int, count: int, fps: float = FPS) -> list[np.ndarray]:
+    """Frames start .. start+count-1 of an mp4 (fewer if it ends first), decoded by imageio's ffmpeg.
+
+    Seeks instead of decoding from the file start: ffmpeg's accurate input seek drops every frame before
+    (start - 0.5) / fps, so frame `start` is the first one returned."""
+    ffmpeg = require("imageio_ffmpeg", "sim")
+    seek = ["-ss", f"{(start - 0.5) / fps:.6f}"] if start > 0 else []
+    reader = ffmpeg.read_frames(str(path), input_params=seek)
     frames: list[np.ndarray] = []
-    with imageio.get_reader(path, "ffmpeg") as reader:
-        for k, frame in enumerate(reader):
-            if k >= start + count:
+    try:
+        meta = next(reader)
+        w, h = meta["size"]
+        for raw in reader:
+            if len(frames) >= count:
                 break
-            if k >= start:
-                frames.append(np.asarray(frame, dtype=np.uint8))
+            frames.append(np.frombuffer(raw, dtype=np.uint8).reshape(h, w, 3).copy())
+    finally:
+        reader.close()
     return frames
 
 
