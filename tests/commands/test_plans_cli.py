@@ -148,3 +148,13 @@ def test_demo_prints_a_summary_and_the_compiled_plan(capsys: pytest.CaptureFixtu
     assert compiled["status"] == "executable"
     assert main(["demo", "--example", "nope"]) == 2
     _one_line_error(capsys, "no example 'nope'")
+
+
+def test_diagnose_command(capsys: pytest.CaptureFixture[str]) -> None:
+    ref = EXAMPLES / "drawer_to_plate.reference.json"
+    assert main(["diagnose", str(PLAN), "--reference", str(ref), "--scene", str(SCENE)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["projected"] == {"syntax": 1.0, "dependencies": 1.0, "binding": 1.0, "executability": 1.0}
+    assert out["raw"]["executability"] == 0.0
+    assert main(["diagnose", str(PLAN), "--reference", str(PLAN), "--scene", str(SCENE)]) == 2
+    _one_line_error(capsys, "reference")

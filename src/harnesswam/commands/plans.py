@@ -112,6 +112,6 @@ def _example_paths(example: str) -> tuple[Path, Path]:
         raise UserError(f"the examples directory {base} is missing (run from a source checkout)")
     plan_path, scene_path = base / f"{example}.json", base / f"{example}.scene.json"
     if not plan_path.is_file() or not scene_path.is_file():
-        names = sorted(p.stem for p in base.glob("*.json") if not p.name.endswith(".scene.json"))
+        names = sorted(p.stem for p in base.glob("*.json") if p.stem.count(".") == 0)
         raise UserError(f"no example {example!r} in {base}; available: {names}")
     return plan_path, scene_path

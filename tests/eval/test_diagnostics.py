@@ -1,0 +1,121 @@
+"""Plan-level diagnostics: syntax, dependencies, binding and executability at raw, normalized, projected."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from harnesswam.eval.diagnostics import STAGES, aggregate, diagnose, normalize_plan, to_markdown
+from harnesswam.skills.scene import SceneState
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "plans"
+
+
+@pytest.fixture
+def scene() -> SceneState:
+    return SceneState.load(EXAMPLES / "drawer_to_plate.scene.json")
+
+
+@pytest.fixture
+def reference() -> dict[str, Any]:
+    return json.loads((EXAMPLES / "drawer_to_plate.reference.json").read_text())
+
+
+@pytest.fixture
+def proposed() -> dict[str, Any]:
+    return json.loads((EXAMPLES / "drawer_to_plate.json").read_text())
+
+
+def _scores(d: Any) -> dict[str, tuple[float, ...]]:
+    return {s: tuple(getattr(d, s).to_json().values()) for s in STAGES}
+
+
+def test_the_reference_scores_perfectly_at_every_stage(reference: dict[str, Any], scene: SceneState) -> None:
+    assert _scores(diagnose(reference, reference, scene)) == {s: (1.0, 1.0, 1.0, 1.0) for s in STAGES}
+
+
+def test_projection_fixes_what_normalization_cannot(proposed: dict[str, Any], reference: dict[str, Any],
+                                                    scene: SceneState) -> None:
+    d = diagnose(proposed, reference, scene)
+    assert d.raw.syntax == 0.0 and d.raw.executability == 0.0 and d.raw.binding == 0.0
+    # normalization maps grab/put/shut and the aliases, but press_times is no WAM op and the open is missing
+    assert d.normalized.syntax == 0.0 and d.normalized.executability == 0.0
+    assert d.raw.binding < d.normalized.binding < 1.0
+    assert d.raw.dependencies < d.normalized.dependencies < 1.0
+    assert _scores(d)["projected"] == (1.0, 1.0, 1.0, 1.0)
+
+
+def test_normalization_changes_only_ops_and_safe_aliases(proposed: dict[str, Any], scene: SceneState) -> None:
+    before = copy.deepcopy(proposed)
+    out = normalize_plan(proposed, scene)
+    assert proposed == before  # the input is not modified
+    assert [n["op"] for n in out["nodes"]] == ["pick", "place", "close", "place", "press_times", "verify"]
+    assert out["nodes"][0]["args"] == {"object": "red_cube"}
+    assert out["nodes"][1]["args"]["relation"] == "in"  # a wrong relation is left for the projection
+    assert [n["deps"] for n in out["nodes"]] == [n["deps"] for n in proposed["nodes"]]
+
+
+def test_a_wrong_object_lowers_binding_only_where_it_is_wrong(reference: dict[str, Any], scene: SceneState) -> None:
+    plan = copy.deepcopy(reference)
+    plan["nodes"][4]["args"]["object"] = "red_cube"  # pick the wrong object (it is on the plate by then)
+    plan["nodes"][5]["args"]["object"] = "red_cube"
+    d = diagnose(plan, reference, scene)
+    slots = sum(len([r for r in n["args"] if r != "relation"]) for n in reference["nodes"] if n["kind"] == "motor")
+    assert d.raw.binding == pytest.approx((slots - 2) / slots)
+    assert d.raw.syntax == 1.0 and d.raw.dependencies == 1.0
+
+
+def test_a_cyclic_plan_scores_zero_syntax_and_dependencies(reference: dict[str, Any], scene: SceneState) -> None:
+    plan = copy.deepcopy(reference)
+    plan["nodes"][0]["deps"] = [plan["nodes"][-1]["id"]]
+    d = diagnose(plan, reference, scene)
+    for s in STAGES:
+        assert getattr(d, s).syntax == 0.0 and getattr(d, s).dependencies == 0.0
+        assert getattr(d, s).executability == 0.0
+    assert d.raw.binding == 1.0  # the arguments themselves are right
+
+
+def test_missing_edges_lower_dependencies_until_projection_adds_them(reference: dict[str, Any],
+                                                                     scene: SceneState) -> None:
+    plan = copy.deepcopy(reference)
+    for n in plan["nodes"]:
+        n["deps"] = []
+    d = diagnose(plan, reference, scene)
+    assert d.raw.dependencies == 0.0 and d.raw.executability == 0.0  # it compiles only with inserted edges
+    assert d.projected.executability == 1.0
+    # the projection restores the 6 of 8 reference edges that preconditions imply; close(top_drawer) before the
+    # next pick and press before press are orderings no precondition needs, so it does not invent them
+    assert d.projected.dependencies == pytest.approx(6 / 8)
+
+
+def test_garbage_input_scores_zero(reference: dict[str, Any], scene: SceneState) -> None:
+    d = diagnose({"nodes": "x"}, reference, scene)
+    assert _scores(d) == {s: (0.0, 0.0, 0.0, 0.0) for s in STAGES}
+
+
+def test_aggregate_and_markdown(proposed: dict[str, Any], reference: dict[str, Any], scene: SceneState) -> None:
+    table = aggregate([diagnose(proposed, reference, scene), diagnose(reference, reference, scene)])
+    assert table["projected"].executability == 1.0 and table["raw"].executability == 0.5
+    text = to_markdown(table)
+    assert "| + executable projection | 100.0 | 100.0 | 100.0 | 100.0 |" in text
+    assert "| Raw plan | 50.0 |" in text
+
+
+@pytest.mark.parametrize(("change", "fragment"), [
+    (lambda r: r["nodes"][0].update(op="grab"), "not a canonical"),
+    (lambda r: r["nodes"][0].update(args={"target": "?d"}), "fully bound"),
+    (lambda r: r.update(extra=1), "reference: extra: unknown key"),
+    (lambda r: r["nodes"][0].update(deps=["r9"]), "a cycle"),
+])
+def test_a_reference_must_be_canonical(change: Any, fragment: str, reference: dict[str, Any],
+                                       scene: SceneState) -> None:
+    from harnesswam.errors import UserError
+
+    change(reference)
+    with pytest.raises(UserError, match=None) as info:
+        diagnose(reference, reference, scene)
+    assert fragment in str(info.value)
