@@ -53,8 +53,6 @@ def test_records_and_segments_tile_the_episode() -> None:
         env.close()
 
 
-@pytest.mark.xfail(strict=True, reason="TabletopEnv._update_stages ORs each stage's value with its previous one, "
-                   "so end-judged stages (exactly N presses) cannot turn false after an overshoot")
 def test_an_extra_press_makes_exactly_n_false_in_the_env() -> None:
     env, executor = make_env_and_executor("tabletop/counting-press-v0", 0)
     try:
