@@ -132,6 +132,7 @@ class ScriptedExecutor:
         self._ik_model: Any = None
         self._phase, self._failure, self._steps = "idle", None, 0
         self._script: list[K.Seg] = []
+        self._chunk_start = 0
         self.prompt: str | None = None
 
     @property
@@ -145,7 +146,7 @@ class ScriptedExecutor:
         """Start the skill named by `prompt` (a canonical prompt of the profile), or hold if it is not one."""
         self.prompt = prompt
         self._steps, self._failure, self._script, self._seg_i = 0, None, [], 0
-        self._seg_k, self._seg_n, self._end_step, self._stall_left = 0, 0, None, None
+        self._seg_k, self._seg_n, self._end_step, self._stall_left, self._stall_at = 0, 0, None, None, None
         self._sync()
         ids = (*self._env.instance.scene.entity_ids(), "table")
         parsed = self._profile.parse_prompt(prompt, ids)
@@ -156,13 +157,12 @@ class ScriptedExecutor:
         self._sym0 = self._env.symbolic_state()
         precondition = self._precondition(self._op, self._args, self._sym0)
         self._injected = self._failures.draw(self._op, self._rng)
-        script = self._build(self._op, self._args, precondition)
+        script = self._build(self._op, self._args)
         if script is None:  # arguments of the wrong type: no motion makes sense
             self._phase, self._failure = "failed", "precondition"
             return
         self._precondition_ok = precondition
         self._script = script
-        self._stall_at = None
         if self._injected == "stall":  # before (or at) the segment that has the skill's effect
             effect = next((i for i, s in enumerate(script) if i > 0 and s.tag in _EFFECT_TAGS), len(script) - 1)
             self._stall_at = int(self._rng.integers(1, effect + 1))
@@ -263,7 +263,7 @@ class ScriptedExecutor:
         self._failure = self._injected or ("precondition" if not self._precondition_ok else _DEFAULT_FAILURE[self._op])
 
     # ----- skills --------------------------------------------------------------------------------------------
-    def _build(self, op: str, args: dict[str, str], precondition: bool) -> list[K.Seg] | None:
+    def _build(self, op: str, args: dict[str, str]) -> list[K.Seg] | None:
         kinds = {o.id: "object" for o in self._env.instance.scene.objects}
         kinds |= {c.id: c.kind for c in self._env.instance.scene.containers} | dict.fromkeys(DRAWERS, "drawer")
         kinds |= {"button": "button", "table": "table"}
@@ -273,8 +273,7 @@ class ScriptedExecutor:
                 return K.go_home()
             case "pick" if kinds.get(args["object"]) == "object":
                 return K.pick(args["object"], missed=inj == "missed_grasp")
-            case "place" if kinds.get(args["object"]) == "object" and kinds.get(args["target"]) not in (None, "object",
-                                                                                                          "button"):
+            case "place" if kinds.get(args["object"]) == "object" and kinds.get(args["target"]) in _RECEPTACLES:
                 drop = float(self._rng.uniform(0.15, 0.35)) if inj == "drop" else None
                 return K.place(args["object"], args["target"], drop=drop)
             case "open" if kinds.get(args["target"]) == "drawer":
@@ -318,6 +317,7 @@ class ScriptedExecutor:
         return False
 
 
+_RECEPTACLES = ("plate", "bowl", "bin", "drawer", "table")
 _EFFECT_TAGS = ("grip", "pull", "press", "home")  # segments that change the world (a stall comes before them)
 _DEFAULT_FAILURE = {"pick": "missed_grasp", "place": "drop", "open": "partial_open", "close": "stall",
                     "press": "stall", "go_home": "stall"}  # fmt: skip

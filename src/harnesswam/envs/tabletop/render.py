@@ -82,7 +82,10 @@ def select_gl_backend(required: bool = True) -> str | None:
         return explicit
     if "mujoco" in sys.modules:
         if required:
-            raise UserError("mujoco was imported before MUJOCO_GL was set; set MUJOCO_GL=egl (or osmesa) and rerun")
+            raise UserError(
+                "mujoco was imported before MUJOCO_GL was set (or no headless GL backend was found when it was); "
+                "set MUJOCO_GL=egl (or osmesa) before starting Python"
+            )
         return None
     for backend, works in (("egl", _egl_works), ("osmesa", _osmesa_works)):
         if works():
