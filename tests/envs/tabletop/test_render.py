@@ -52,8 +52,15 @@ def test_explicit_mujoco_gl_is_respected(monkeypatch: pytest.MonkeyPatch) -> Non
     assert R.select_gl_backend() == "osmesa"
 
 
-def test_egl_probe_finds_the_machine_backend() -> None:
-    assert R._egl_works()  # this image ships Mesa's EGL (llvmpipe)
+def test_egl_probe_finds_the_machine_backend_and_leaves_live_contexts_working() -> None:
+    env = TabletopEnv(SceneTask(), render=True, image_size=32)
+    try:
+        env.reset(seed=0)
+        assert R._egl_works()  # this image ships Mesa's EGL (llvmpipe)
+        env.reset(seed=1)  # a new GL context after the probe
+        assert env.observe().agent_rgb.any()
+    finally:
+        env.close()
 
 
 def test_missing_backends_name_the_debian_packages(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -50,14 +50,13 @@ def _egl_works() -> bool:
     query = ctypes.CFUNCTYPE(ctypes.c_uint, ci, ctypes.POINTER(vp), ctypes.POINTER(ci))(query_ptr)
     get_display = ctypes.CFUNCTYPE(vp, ctypes.c_uint, vp, vp)(display_ptr)
     egl.eglInitialize.argtypes = [vp, vp, vp]
-    egl.eglTerminate.argtypes = [vp]
     devices, n = (vp * 8)(), ci(0)
     if not query(8, devices, ctypes.byref(n)):
         return False
     for i in range(n.value):
         display = get_display(0x313F, devices[i], None)  # EGL_PLATFORM_DEVICE_EXT
+        # No eglTerminate: the display is shared process-wide, and terminating it would break a live MuJoCo context.
         if display and egl.eglInitialize(display, None, None):
-            egl.eglTerminate(display)
             return True
     return False
 
