@@ -42,10 +42,21 @@ def make_plan(n: int) -> dict[str, Any]:
         if i % 50 == 48:  # needs an alias resolved, an operator normalized and a pick inserted
             op, kind, args = "place", "motor", {"object": "the cylinder", "target": "bowl"}
             nodes[-1] = {**nodes[-1], "op": "verify", "kind": "cognitive", "args": {"target": "bowl"}}
-        nodes.append({"id": f"n{i}", "op": "put" if i % 50 == 48 else op, "args": dict(args),
-                      "deps": [f"n{i - 1}"] if i else [], "kind": kind})
-    return {"format": "harnesswam.plan/v1", "instruction": f"benchmark plan of {n} nodes", "variables": [],
-            "nodes": nodes}
+        nodes.append(
+            {
+                "id": f"n{i}",
+                "op": "put" if i % 50 == 48 else op,
+                "args": dict(args),
+                "deps": [f"n{i - 1}"] if i else [],
+                "kind": kind,
+            }
+        )
+    return {
+        "format": "harnesswam.plan/v1",
+        "instruction": f"benchmark plan of {n} nodes",
+        "variables": [],
+        "nodes": nodes,
+    }
 
 
 def median_ms(n: int, scene: SceneState, profile: CapabilityProfile, repeats: int) -> tuple[float, float, int]:

@@ -189,8 +189,14 @@ class Decision:
         facts = data.get("belief_delta", [])
         if not isinstance(facts, list):
             raise UserError("decision: belief_delta must be a list of facts")
-        return cls(outcome, kind, tuple(facts), data.get("binding_delta", {}), data.get("revise", False),
-                   data.get("reason", ""))
+        return cls(
+            outcome,
+            kind,
+            tuple(facts),
+            data.get("binding_delta", {}),
+            data.get("revise", False),
+            data.get("reason", ""),
+        )
 
 
 def _check_fact(fact: Any, where: str) -> dict[str, Any]:
@@ -199,9 +205,15 @@ def _check_fact(fact: Any, where: str) -> dict[str, Any]:
     unknown = sorted(set(fact) - set(_FACT_KEYS))
     if unknown:
         raise UserError(f"decision: {where}: unknown key(s) {unknown}")
-    out = {"subject": fact.get("subject"), "predicate": fact.get("predicate"), "object": fact.get("object"),
-           "value": fact.get("value", True), "status": fact.get("status"), "confidence": fact.get("confidence", 1.0),
-           "evidence": fact.get("evidence", [])}
+    out = {
+        "subject": fact.get("subject"),
+        "predicate": fact.get("predicate"),
+        "object": fact.get("object"),
+        "value": fact.get("value", True),
+        "status": fact.get("status"),
+        "confidence": fact.get("confidence", 1.0),
+        "evidence": fact.get("evidence", []),
+    }
     for key in ("subject", "predicate"):
         if not isinstance(out[key], str) or not out[key] or len(out[key]) > 200:
             raise UserError(f"decision: {where}.{key} must be a non-empty string, got {out[key]!r}")

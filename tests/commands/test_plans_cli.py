@@ -41,8 +41,11 @@ def test_compile_executable(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compile", str(PLAN), "--scene", str(SCENE)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "executable"
-    assert [n["prompt"] for n in out["nodes"]][:3] == ["open the top drawer", "pick up the red cube",
-                                                       "place the red cube on the plate"]
+    assert [n["prompt"] for n in out["nodes"]][:3] == [
+        "open the top drawer",
+        "pick up the red cube",
+        "place the red cube on the plate",
+    ]
 
 
 def test_compile_infeasible_exits_3_with_violations(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -53,12 +56,19 @@ def test_compile_infeasible_exits_3_with_violations(tmp_path: Path, capsys: pyte
 
 
 def test_compile_with_a_capability_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    caps = {"format": "harnesswam.capabilities/v1", "name": "pourer",
-            "primitives": {"pick": {"prompt": "grasp the {object}"}, "pour": {"prompt": "pour the {object} into the "
-                                                                                   "{target}"}}}
+    caps = {
+        "format": "harnesswam.capabilities/v1",
+        "name": "pourer",
+        "primitives": {
+            "pick": {"prompt": "grasp the {object}"},
+            "pour": {"prompt": "pour the {object} into the {target}"},
+        },
+    }
     plan = _write(tmp_path, "p.json", _plan(_node("n1", "pour", {"object": "blue_cylinder", "target": "bowl"})))
-    assert main(["compile", str(plan), "--scene", str(SCENE), "--capabilities", str(_write(tmp_path, "c.json",
-                                                                                               caps))]) == 0
+    assert (
+        main(["compile", str(plan), "--scene", str(SCENE), "--capabilities", str(_write(tmp_path, "c.json", caps))])
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert [n["prompt"] for n in out["nodes"]] == ["grasp the blue cylinder", "pour the blue cylinder into the bowl"]
 
@@ -69,8 +79,10 @@ BAD_PLANS = {
     "deep": (DEEP, "nested too deeply"),
     "huge_int": ('{"format": "harnesswam.plan/v1", "nodes": [], "x": ' + "9" * 6000 + "}", "unreadable JSON value"),
     "wrong_type": (_plan(_node("n1", "pick", {"object": 7})), "nodes[0].args.object"),
-    "missing_field": ({"format": "harnesswam.plan/v1", "nodes": [{"id": "n1", "op": "pick", "args": {}, "deps": []}]},
-                      "nodes[0].kind: missing required key"),
+    "missing_field": (
+        {"format": "harnesswam.plan/v1", "nodes": [{"id": "n1", "op": "pick", "args": {}, "deps": []}]},
+        "nodes[0].kind: missing required key",
+    ),
     "unknown_key": ({**_plan(_node("n1", "go_home", {})), "plan_id": 3}, "plan_id: unknown key"),
     "bad_format": ({**_plan(_node("n1", "go_home", {})), "format": "plan/v9"}, "format"),
     "cycle": (_plan(_node("a", "go_home", {}, ["b"]), _node("b", "go_home", {}, ["a"])), "cycle"),
@@ -98,10 +110,13 @@ def test_odd_unicode_in_values_is_just_an_unknown_entity(tmp_path: Path, capsys:
     assert out["violations"][0]["code"] == "unknown_entity"
 
 
-@pytest.mark.parametrize(("scene", "fragment"), [
-    ({"format": "harnesswam.scene/v1", "entities": {"x": {"type": "sofa"}}}, "entities.x.type"),
-    ("[", "not valid JSON"),
-])
+@pytest.mark.parametrize(
+    ("scene", "fragment"),
+    [
+        ({"format": "harnesswam.scene/v1", "entities": {"x": {"type": "sofa"}}}, "entities.x.type"),
+        ("[", "not valid JSON"),
+    ],
+)
 def test_bad_scene_exits_2(scene: Any, fragment: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compile", str(PLAN), "--scene", str(_write(tmp_path, "s.json", scene))]) == 2
     _one_line_error(capsys, fragment)
@@ -110,8 +125,11 @@ def test_bad_scene_exits_2(scene: Any, fragment: str, tmp_path: Path, capsys: py
 def test_missing_files_and_bad_profile_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compile", str(tmp_path / "none.json"), "--scene", str(SCENE)]) == 2
     _one_line_error(capsys, "not found")
-    caps = _write(tmp_path, "c.json", {"format": "harnesswam.capabilities/v1", "name": "x",
-                                       "primitives": {"fly": {"prompt": "fly"}}})
+    caps = _write(
+        tmp_path,
+        "c.json",
+        {"format": "harnesswam.capabilities/v1", "name": "x", "primitives": {"fly": {"prompt": "fly"}}},
+    )
     assert main(["compile", str(PLAN), "--scene", str(SCENE), "--capabilities", str(caps)]) == 2
     _one_line_error(capsys, "'fly' is not a primitive")
 
@@ -119,11 +137,21 @@ def test_missing_files_and_bad_profile_exit_2(tmp_path: Path, capsys: pytest.Cap
 def test_a_10000_node_plan_compiles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     nodes, prev = [], []
     for i in range(2500):
-        for op, args in (("open", {"target": "middle_drawer"}), ("pick", {"object": "blue_cylinder"}),
-                         ("place", {"object": "blue_cylinder", "target": "middle_drawer"}),
-                         ("close", {"target": "middle_drawer"})) if i % 2 == 0 else (
-                ("open", {"target": "middle_drawer"}), ("pick", {"object": "blue_cylinder"}),
-                ("place", {"object": "blue_cylinder", "target": "plate"}), ("close", {"target": "middle_drawer"})):
+        for op, args in (
+            (
+                ("open", {"target": "middle_drawer"}),
+                ("pick", {"object": "blue_cylinder"}),
+                ("place", {"object": "blue_cylinder", "target": "middle_drawer"}),
+                ("close", {"target": "middle_drawer"}),
+            )
+            if i % 2 == 0
+            else (
+                ("open", {"target": "middle_drawer"}),
+                ("pick", {"object": "blue_cylinder"}),
+                ("place", {"object": "blue_cylinder", "target": "plate"}),
+                ("close", {"target": "middle_drawer"}),
+            )
+        ):
             nid = f"n{len(nodes)}"
             nodes.append(_node(nid, op, args, prev))
             prev = [nid]
@@ -144,7 +172,7 @@ def test_demo_prints_a_summary_and_the_compiled_plan(capsys: pytest.CaptureFixtu
     assert main(["demo"]) == 0
     out = capsys.readouterr().out
     assert "verdict: EXECUTABLE" in out and "repair insert_open at n1.open" in out
-    compiled = json.loads(out[out.index("\n{") + 1:])
+    compiled = json.loads(out[out.index("\n{") + 1 :])
     assert compiled["status"] == "executable"
     assert main(["demo", "--example", "nope"]) == 2
     _one_line_error(capsys, "no example 'nope'")

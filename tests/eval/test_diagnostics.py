@@ -38,8 +38,9 @@ def test_the_reference_scores_perfectly_at_every_stage(reference: dict[str, Any]
     assert _scores(diagnose(reference, reference, scene)) == {s: (1.0, 1.0, 1.0, 1.0) for s in STAGES}
 
 
-def test_projection_fixes_what_normalization_cannot(proposed: dict[str, Any], reference: dict[str, Any],
-                                                    scene: SceneState) -> None:
+def test_projection_fixes_what_normalization_cannot(
+    proposed: dict[str, Any], reference: dict[str, Any], scene: SceneState
+) -> None:
     d = diagnose(proposed, reference, scene)
     assert d.raw.syntax == 0.0 and d.raw.executability == 0.0 and d.raw.binding == 0.0
     # normalization maps grab/put/shut and the aliases, but press_times is no WAM op and the open is missing
@@ -79,8 +80,9 @@ def test_a_cyclic_plan_scores_zero_syntax_and_dependencies(reference: dict[str, 
     assert d.raw.binding == 1.0  # the arguments themselves are right
 
 
-def test_missing_edges_lower_dependencies_until_projection_adds_them(reference: dict[str, Any],
-                                                                     scene: SceneState) -> None:
+def test_missing_edges_lower_dependencies_until_projection_adds_them(
+    reference: dict[str, Any], scene: SceneState
+) -> None:
     plan = copy.deepcopy(reference)
     for n in plan["nodes"]:
         n["deps"] = []
@@ -105,14 +107,18 @@ def test_aggregate_and_markdown(proposed: dict[str, Any], reference: dict[str, A
     assert "| Raw plan | 50.0 |" in text
 
 
-@pytest.mark.parametrize(("change", "fragment"), [
-    (lambda r: r["nodes"][0].update(op="grab"), "not a canonical"),
-    (lambda r: r["nodes"][0].update(args={"target": "?d"}), "fully bound"),
-    (lambda r: r.update(extra=1), "reference: extra: unknown key"),
-    (lambda r: r["nodes"][0].update(deps=["r9"]), "a cycle"),
-])
-def test_a_reference_must_be_canonical(change: Any, fragment: str, reference: dict[str, Any],
-                                       scene: SceneState) -> None:
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        (lambda r: r["nodes"][0].update(op="grab"), "not a canonical"),
+        (lambda r: r["nodes"][0].update(args={"target": "?d"}), "fully bound"),
+        (lambda r: r.update(extra=1), "reference: extra: unknown key"),
+        (lambda r: r["nodes"][0].update(deps=["r9"]), "a cycle"),
+    ],
+)
+def test_a_reference_must_be_canonical(
+    change: Any, fragment: str, reference: dict[str, Any], scene: SceneState
+) -> None:
     from harnesswam.errors import UserError
 
     change(reference)

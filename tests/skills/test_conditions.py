@@ -9,32 +9,38 @@ from harnesswam.skills.scene import SceneState
 from harnesswam.skills.world import World
 
 
-@pytest.mark.parametrize(("text", "lit"), [
-    ("holding(red_cube)", Literal("holding", ("red_cube",))),
-    ("  free_gripper( ) ", Literal("free_gripper", ())),
-    ("not open(top_drawer)", Literal("open", ("top_drawer",), True)),
-    ("not not closed(?d)", Literal("closed", ("?d",))),
-    ("in(red_cube,top_drawer)", Literal("in", ("red_cube", "top_drawer"))),
-    ("count(button, 3)", Literal("count", ("button", "3"))),
-])
+@pytest.mark.parametrize(
+    ("text", "lit"),
+    [
+        ("holding(red_cube)", Literal("holding", ("red_cube",))),
+        ("  free_gripper( ) ", Literal("free_gripper", ())),
+        ("not open(top_drawer)", Literal("open", ("top_drawer",), True)),
+        ("not not closed(?d)", Literal("closed", ("?d",))),
+        ("in(red_cube,top_drawer)", Literal("in", ("red_cube", "top_drawer"))),
+        ("count(button, 3)", Literal("count", ("button", "3"))),
+    ],
+)
 def test_parse(text: str, lit: Literal) -> None:
     assert parse_condition(text) == lit
     assert parse_condition(str(lit)) == lit
 
 
-@pytest.mark.parametrize(("text", "fragment"), [
-    ("holding(red_cube", "must look like"),
-    ("fly(red_cube)", "unknown predicate 'fly'"),
-    ("in(red_cube)", "takes 2 argument(s), got 1"),
-    ("count(button, many)", "must be an integer"),
-    ("count(button, -1)", "non-negative"),
-    ("count(button, +1)", "+k only in effects"),
-    ("in(red_cube,, bowl)", "single commas"),
-    ("open(top_drawer) and", "must look like"),
-    ("open(top drawer)", "single commas"),
-    ("holding(red_cube)$", "unexpected character '$'"),
-    ("x" * 600, "longer than"),
-])
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("holding(red_cube", "must look like"),
+        ("fly(red_cube)", "unknown predicate 'fly'"),
+        ("in(red_cube)", "takes 2 argument(s), got 1"),
+        ("count(button, many)", "must be an integer"),
+        ("count(button, -1)", "non-negative"),
+        ("count(button, +1)", "+k only in effects"),
+        ("in(red_cube,, bowl)", "single commas"),
+        ("open(top_drawer) and", "must look like"),
+        ("open(top drawer)", "single commas"),
+        ("holding(red_cube)$", "unexpected character '$'"),
+        ("x" * 600, "longer than"),
+    ],
+)
 def test_parse_errors_name_the_problem(text: str, fragment: str) -> None:
     with pytest.raises(ConditionError, match=None) as info:
         parse_condition(text)

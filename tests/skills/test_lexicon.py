@@ -18,13 +18,32 @@ from harnesswam.skills.lexicon import (
 from harnesswam.skills.scene import SceneState
 
 
-@pytest.mark.parametrize(("text", "op"), [
-    ("grab", "pick"), ("grasp", "pick"), ("pick up", "pick"), ("Pick_Up", "pick"), ("take", "pick"),
-    ("put", "place"), ("set down", "place"), ("drop on", "place"), ("pull out", "open"), ("slide open", "open"),
-    ("shut", "close"), ("push the button", "press"), ("go-home", "go_home"), ("return home", "go_home"),
-    ("look at", "observe"), ("find", "search"), ("bring", "transfer"), ("take out", "retrieve"),
-    ("put away", "put_away"), ("PLACE", "place"), ("  open.  ", "open"),
-])
+@pytest.mark.parametrize(
+    ("text", "op"),
+    [
+        ("grab", "pick"),
+        ("grasp", "pick"),
+        ("pick up", "pick"),
+        ("Pick_Up", "pick"),
+        ("take", "pick"),
+        ("put", "place"),
+        ("set down", "place"),
+        ("drop on", "place"),
+        ("pull out", "open"),
+        ("slide open", "open"),
+        ("shut", "close"),
+        ("push the button", "press"),
+        ("go-home", "go_home"),
+        ("return home", "go_home"),
+        ("look at", "observe"),
+        ("find", "search"),
+        ("bring", "transfer"),
+        ("take out", "retrieve"),
+        ("put away", "put_away"),
+        ("PLACE", "place"),
+        ("  open.  ", "open"),
+    ],
+)
 def test_operator_expressions_map_to_canonical_ops(text: str, op: str) -> None:
     assert normalize_operator(text) == op
 
@@ -42,12 +61,23 @@ def test_no_phrase_maps_to_two_ops_and_none_shadows_a_canonical_name() -> None:
     assert set(OP_ALIASES.values()) <= canonical_ops()
 
 
-@pytest.mark.parametrize(("mention", "entity"), [
-    ("the upper drawer", "top_drawer"), ("top drawer", "top_drawer"), ("the lowest drawer", "bottom_drawer"),
-    ("middle-drawer", "middle_drawer"), ("the red cube", "red_cube"), ("the cube", "red_cube"),
-    ("the red block", "red_cube"), ("the cylinder", "blue_cylinder"), ("the blue object", "blue_cylinder"),
-    ("the dish", "plate"), ("counter", "table"), ("the switch", "button"),
-])
+@pytest.mark.parametrize(
+    ("mention", "entity"),
+    [
+        ("the upper drawer", "top_drawer"),
+        ("top drawer", "top_drawer"),
+        ("the lowest drawer", "bottom_drawer"),
+        ("middle-drawer", "middle_drawer"),
+        ("the red cube", "red_cube"),
+        ("the cube", "red_cube"),
+        ("the red block", "red_cube"),
+        ("the cylinder", "blue_cylinder"),
+        ("the blue object", "blue_cylinder"),
+        ("the dish", "plate"),
+        ("counter", "table"),
+        ("the switch", "button"),
+    ],
+)
 def test_safe_aliases_resolve(mention: str, entity: str, scene: SceneState) -> None:
     match = resolve_entity(mention, scene)
     assert (match.status, match.entity) == (Resolution.ALIAS, entity)
@@ -57,13 +87,17 @@ def test_exact_ids_are_exact(scene: SceneState) -> None:
     assert resolve_entity("red_cube", scene).status is Resolution.EXACT
 
 
-@pytest.mark.parametrize(("mention", "candidates"), [
-    ("the drawer", ("bottom_drawer", "middle_drawer", "top_drawer")),
-    ("the object", ("blue_cylinder", "red_cube")),
-    ("the container", ("bottom_drawer", "bowl", "middle_drawer", "top_drawer")),
-])
-def test_ambiguous_mentions_are_reported_with_candidates(mention: str, candidates: tuple[str, ...],
-                                                         scene: SceneState) -> None:
+@pytest.mark.parametrize(
+    ("mention", "candidates"),
+    [
+        ("the drawer", ("bottom_drawer", "middle_drawer", "top_drawer")),
+        ("the object", ("blue_cylinder", "red_cube")),
+        ("the container", ("bottom_drawer", "bowl", "middle_drawer", "top_drawer")),
+    ],
+)
+def test_ambiguous_mentions_are_reported_with_candidates(
+    mention: str, candidates: tuple[str, ...], scene: SceneState
+) -> None:
     match = resolve_entity(mention, scene)
     assert match.status is Resolution.AMBIGUOUS and match.entity is None and match.candidates == candidates
 

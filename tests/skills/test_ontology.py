@@ -41,8 +41,17 @@ def test_composites_expand_into_known_operations() -> None:
 
 def test_type_traits() -> None:
     assert has_trait(EntityType.DRAWER, Trait.OPENABLE) and not has_trait(EntityType.BOWL, Trait.OPENABLE)
-    assert [relation_for(t) for t in (EntityType.PLATE, EntityType.TABLE, EntityType.BOWL, EntityType.BIN,
-                                      EntityType.DRAWER, EntityType.BUTTON)] == ["on", "on", "in", "in", "in", None]
+    assert [
+        relation_for(t)
+        for t in (
+            EntityType.PLATE,
+            EntityType.TABLE,
+            EntityType.BOWL,
+            EntityType.BIN,
+            EntityType.DRAWER,
+            EntityType.BUTTON,
+        )
+    ] == ["on", "on", "in", "in", "in", None]
 
 
 def test_the_shipped_profile_matches_the_ontology() -> None:

@@ -20,24 +20,92 @@ from .conftest import EXAMPLES
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 COMPILED = Draft202012Validator(json_schema("compiled"))
-OPS = ["pick", "place", "open", "close", "press", "go_home", "grab", "put", "shut", "transfer", "retrieve",
-       "put_away", "press_times", "look_inside", "observe", "search", "verify", "pour", "teleport", "pick", "place",
-       "open", "close", "transfer", "observe", "search"]
+OPS = [
+    "pick",
+    "place",
+    "open",
+    "close",
+    "press",
+    "go_home",
+    "grab",
+    "put",
+    "shut",
+    "transfer",
+    "retrieve",
+    "put_away",
+    "press_times",
+    "look_inside",
+    "observe",
+    "search",
+    "verify",
+    "pour",
+    "teleport",
+    "pick",
+    "place",
+    "open",
+    "close",
+    "transfer",
+    "observe",
+    "search",
+]
 ROLES = ["object", "target", "source", "times", "relation", "variable"]
-VALUES = ["red_cube", "blue_cylinder", "plate", "bowl", "top_drawer", "middle_drawer", "bottom_drawer", "button",
-          "table", "the red cube", "the upper drawer", "the object", "the drawer", "?d", "?x", "3", "in", "on", "zzz"]
-CONDS = ["holding(red_cube)", "free_gripper()", "open(top_drawer)", "not closed(middle_drawer)",
-         "in(red_cube, top_drawer)", "on(blue_cylinder, plate)", "count(button, 1)", "visible(?d)", "bad(("]
+VALUES = [
+    "red_cube",
+    "blue_cylinder",
+    "plate",
+    "bowl",
+    "top_drawer",
+    "middle_drawer",
+    "bottom_drawer",
+    "button",
+    "table",
+    "the red cube",
+    "the upper drawer",
+    "the object",
+    "the drawer",
+    "?d",
+    "?x",
+    "3",
+    "in",
+    "on",
+    "zzz",
+]
+CONDS = [
+    "holding(red_cube)",
+    "free_gripper()",
+    "open(top_drawer)",
+    "not closed(middle_drawer)",
+    "in(red_cube, top_drawer)",
+    "on(blue_cylinder, plate)",
+    "count(button, 1)",
+    "visible(?d)",
+    "bad((",
+]
 
 OBJECTS = ["red_cube", "blue_cylinder", "the cube", "?x"]
 DRAWERS = ["top_drawer", "middle_drawer", "bottom_drawer", "?d"]
 RECV = ["plate", "bowl", "table", "middle_drawer", "?d", "the dish"]
 _O, _T, _D, _B = ("object", OBJECTS), ("target", RECV), ("target", DRAWERS), ("target", ["button"])
-ROLES_OF = {"pick": (_O,), "grab": (_O,), "place": (_O, _T), "put": (_O, _T), "open": (_D,), "close": (_D,),
-            "shut": (_D,), "press": (_B,), "go_home": (), "transfer": (_O, _T),
-            "retrieve": (_O, ("source", DRAWERS), _T), "put_away": (_O, _D), "press_times": (_B, ("times", ["2"])),
-            "look_inside": (_D,), "observe": (_D,), "search": (("variable", ["?d", "?x"]),), "verify": (_B,),
-            "pour": (_O, ("target", ["bowl"]))}
+ROLES_OF = {
+    "pick": (_O,),
+    "grab": (_O,),
+    "place": (_O, _T),
+    "put": (_O, _T),
+    "open": (_D,),
+    "close": (_D,),
+    "shut": (_D,),
+    "press": (_B,),
+    "go_home": (),
+    "transfer": (_O, _T),
+    "retrieve": (_O, ("source", DRAWERS), _T),
+    "put_away": (_O, _D),
+    "press_times": (_B, ("times", ["2"])),
+    "look_inside": (_D,),
+    "observe": (_D,),
+    "search": (("variable", ["?d", "?x"]),),
+    "verify": (_B,),
+    "pour": (_O, ("target", ["bowl"])),
+}
 
 json_like = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8),
@@ -59,16 +127,26 @@ def raw_plans(draw: st.DrawFn) -> dict[str, Any]:
         if draw(st.integers(0, 9)) != 9:
             args = {r: draw(st.sampled_from(pool)) for r, pool in ROLES_OF.get(op, ())}
         else:
-            args = {r: draw(st.sampled_from(VALUES)) for r in draw(st.lists(st.sampled_from(ROLES), max_size=3,
-                                                                              unique=True))}
+            args = {
+                r: draw(st.sampled_from(VALUES))
+                for r in draw(st.lists(st.sampled_from(ROLES), max_size=3, unique=True))
+            }
         later = draw(st.integers(0, 19)) == 19
         pool = ids if later else ids[:i]
         deps = draw(st.lists(st.sampled_from(pool), max_size=2, unique=True)) if pool else []
         deps = [d for d in deps if d != nid]
         sparse = draw(st.integers(0, 3)) < 3
-        nodes.append({"id": nid, "op": op, "args": args, "deps": deps, "kind": kind,
-                      "pre": [] if sparse else draw(st.lists(st.sampled_from(CONDS), max_size=2)),
-                      "eff": [] if sparse else draw(st.lists(st.sampled_from(CONDS[:7]), max_size=1))})
+        nodes.append(
+            {
+                "id": nid,
+                "op": op,
+                "args": args,
+                "deps": deps,
+                "kind": kind,
+                "pre": [] if sparse else draw(st.lists(st.sampled_from(CONDS), max_size=2)),
+                "eff": [] if sparse else draw(st.lists(st.sampled_from(CONDS[:7]), max_size=1)),
+            }
+        )
     variables = [{"name": "d", "type": "drawer"}, {"name": "x", "type": "object"}]
     return {"format": "harnesswam.plan/v1", "instruction": "x", "variables": variables, "nodes": nodes}
 
@@ -137,13 +215,17 @@ def resimulate(plan: CompiledPlan, scene: SceneState) -> list[str]:
 @SETTINGS
 @given(doc=raw_plans(), sc=scenes())
 def test_accepted_plans_simulate_without_violated_preconditions_and_are_fixed_points(
-        doc: dict[str, Any], sc: SceneState) -> None:
+    doc: dict[str, Any], sc: SceneState
+) -> None:
     result = compile_plan(doc, sc)
     if not isinstance(result, CompiledPlan):
         return
     assert resimulate(result, sc) == []
-    assert all(n.prompt is not None for n in result.nodes if n.kind == "motor" and not
-               any(v.startswith("?") and v[1:] not in sc.bound() for v in n.args.values()))
+    assert all(
+        n.prompt is not None
+        for n in result.nodes
+        if n.kind == "motor" and not any(v.startswith("?") and v[1:] not in sc.bound() for v in n.args.values())
+    )
     again = compile_plan(result.to_plan(), sc)
     assert isinstance(again, CompiledPlan)
     assert again.nodes == result.nodes and again.variables == result.variables
@@ -152,8 +234,7 @@ def test_accepted_plans_simulate_without_violated_preconditions_and_are_fixed_po
 
 @SETTINGS
 @given(doc=raw_plans(), sc=scenes(), k=st.integers(0, 6), sc2=scenes())
-def test_reprojection_never_alters_started_nodes(doc: dict[str, Any], sc: SceneState, k: int,
-                                                 sc2: SceneState) -> None:
+def test_reprojection_never_alters_started_nodes(doc: dict[str, Any], sc: SceneState, k: int, sc2: SceneState) -> None:
     result = compile_plan(doc, sc)
     if not isinstance(result, CompiledPlan) or not result.nodes:
         return

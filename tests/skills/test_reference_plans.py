@@ -43,4 +43,5 @@ def test_reference_plans_compile_without_repairs(task_id: str) -> None:
         assert result.repairs == ()
         raw = [n for n in inst.reference_plan["nodes"] if n["kind"] == "motor"]
         assert [n.prompt for n in result.nodes if n.kind == "motor"] == [
-            profile.render_prompt(n["op"], n["args"]) for n in raw]
+            profile.render_prompt(n["op"], n["args"]) for n in raw
+        ]

@@ -43,20 +43,26 @@ def scene_open(scene: SceneState) -> SceneState:
 
 
 def test_expand_composite_and_redirect_dependents(scene: SceneState) -> None:
-    doc = plan(node("n1", "transfer", args={"object": "blue_cylinder", "target": "bowl"}),
-               node("n2", "go_home", deps=("n1",)))
+    doc = plan(
+        node("n1", "transfer", args={"object": "blue_cylinder", "target": "bowl"}), node("n2", "go_home", deps=("n1",))
+    )
     result = _compiled(doc, scene)
     assert _kinds(result) == [R.EXPAND_COMPOSITE]
     assert [(n.id, n.op, n.origin) for n in result.nodes] == [
-        ("n1.pick", "pick", "expanded:n1"), ("n1.place", "place", "expanded:n1"), ("n2", "go_home", "plan")]
+        ("n1.pick", "pick", "expanded:n1"),
+        ("n1.place", "place", "expanded:n1"),
+        ("n2", "go_home", "plan"),
+    ]
     assert result.node("n1.place").deps == ("n1.pick",)
     assert result.node("n2").deps == ("n1.place",)
     assert result.node("n1.place").prompt == "place the blue cylinder in the bowl"
 
 
 def test_correct_relation(scene: SceneState) -> None:
-    doc = plan(node("n1", "pick", args={"object": "blue_cylinder"}),
-               node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "bowl", "relation": "on"}))
+    doc = plan(
+        node("n1", "pick", args={"object": "blue_cylinder"}),
+        node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "bowl", "relation": "on"}),
+    )
     result = _compiled(doc, scene)
     assert _kinds(result) == [R.CORRECT_RELATION]
     assert result.node("n2").args == {"object": "blue_cylinder", "target": "bowl", "relation": "in"}
@@ -64,10 +70,12 @@ def test_correct_relation(scene: SceneState) -> None:
 
 
 def test_a_correct_relation_is_kept_and_a_missing_one_added_without_a_repair(scene: SceneState) -> None:
-    doc = plan(node("n1", "pick", args={"object": "blue_cylinder"}),
-               node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "plate", "relation": "on"}),
-               node("n3", "pick", deps=("n2",), args={"object": "blue_cylinder"}),
-               node("n4", "place", deps=("n3",), args={"object": "blue_cylinder", "target": "bowl"}))
+    doc = plan(
+        node("n1", "pick", args={"object": "blue_cylinder"}),
+        node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "plate", "relation": "on"}),
+        node("n3", "pick", deps=("n2",), args={"object": "blue_cylinder"}),
+        node("n4", "place", deps=("n3",), args={"object": "blue_cylinder", "target": "bowl"}),
+    )
     result = _compiled(doc, scene)
     assert result.repairs == ()
     assert result.node("n2").args["relation"] == "on" and result.node("n4").args["relation"] == "in"
@@ -96,8 +104,11 @@ def test_insert_open_then_pick_before_placing_an_object_shut_in_a_drawer(scene: 
 def test_insert_open_of_the_target_drawer_before_the_inserted_pick(scene: SceneState) -> None:
     doc = plan(node("n1", "place", args={"object": "blue_cylinder", "target": "middle_drawer"}))
     result = _compiled(doc, scene)
-    assert [n.prompt for n in result.nodes] == ["open the middle drawer", "pick up the blue cylinder",
-                                                "place the blue cylinder in the middle drawer"]
+    assert [n.prompt for n in result.nodes] == [
+        "open the middle drawer",
+        "pick up the blue cylinder",
+        "place the blue cylinder in the middle drawer",
+    ]
 
 
 def test_insert_dependency_implied_by_effects(scene: SceneState) -> None:
@@ -108,9 +119,11 @@ def test_insert_dependency_implied_by_effects(scene: SceneState) -> None:
 
 
 def test_drop_noop_and_rewire_dependents(scene: SceneState) -> None:
-    doc = plan(node("n1", "open", args={"target": "middle_drawer"}),
-               node("n2", "open", deps=("n1",), args={"target": "middle_drawer"}),
-               node("n3", "close", deps=("n2",), args={"target": "middle_drawer"}))
+    doc = plan(
+        node("n1", "open", args={"target": "middle_drawer"}),
+        node("n2", "open", deps=("n1",), args={"target": "middle_drawer"}),
+        node("n3", "close", deps=("n2",), args={"target": "middle_drawer"}),
+    )
     result = _compiled(doc, scene)
     assert _kinds(result) == [R.DROP_NOOP]
     assert [n.id for n in result.nodes] == ["n1", "n3"]
@@ -130,6 +143,14 @@ def test_unknown_drawer_state_is_an_assumption_not_a_repair(scene: SceneState) -
 
 
 def test_every_repair_kind_has_an_example() -> None:
-    tested = {R.NORMALIZE_OPERATOR, R.RESOLVE_ALIAS, R.EXPAND_COMPOSITE, R.CORRECT_RELATION, R.INSERT_OPEN,
-              R.INSERT_PICK, R.INSERT_DEPENDENCY, R.DROP_NOOP}
+    tested = {
+        R.NORMALIZE_OPERATOR,
+        R.RESOLVE_ALIAS,
+        R.EXPAND_COMPOSITE,
+        R.CORRECT_RELATION,
+        R.INSERT_OPEN,
+        R.INSERT_PICK,
+        R.INSERT_DEPENDENCY,
+        R.DROP_NOOP,
+    }
     assert tested == set(RepairKind)

@@ -33,8 +33,13 @@ def hidden(scene_json: dict[str, Any]) -> dict[str, Any]:
 def test_motor_nodes_on_a_variable_a_search_binds_compile_without_prompts(hidden: dict[str, Any]) -> None:
     result = compile_plan(SEARCH, SceneState.from_json(hidden))
     assert isinstance(result, CompiledPlan)
-    assert [n.prompt for n in result.nodes] == [None, None, "pick up the red cube", "place the red cube on the plate",
-                                                None]
+    assert [n.prompt for n in result.nodes] == [
+        None,
+        None,
+        "pick up the red cube",
+        "place the red cube on the plate",
+        None,
+    ]
     assert ("n2", "closed(?target_drawer)") in [(a.node, a.condition) for a in result.assumptions]
 
 
@@ -48,17 +53,23 @@ def test_after_binding_reprojection_renders_prompts_and_keeps_the_executed_prefi
     result = reproject(graph, SceneState.from_json(hidden))
     assert isinstance(result, CompiledPlan)
     assert result.nodes[0] == compile_plan(SEARCH, SceneState.from_json(hidden)).nodes[0]
-    assert [n.prompt for n in result.nodes[1:]] == ["open the middle drawer", "pick up the red cube",
-                                                    "place the red cube on the plate", "close the middle drawer"]
+    assert [n.prompt for n in result.nodes[1:]] == [
+        "open the middle drawer",
+        "pick up the red cube",
+        "place the red cube on the plate",
+        "close the middle drawer",
+    ]
     graph.replace_suffix(result.to_nodes(), result.to_variables())
     assert graph.node("n1") == before and graph.status("n1") is NodeStatus.DONE
     assert graph.next_ready().prompt == "open the middle drawer"
 
 
 def test_reprojection_repairs_the_suffix_from_the_current_scene(scene: SceneState, scene_json: dict[str, Any]) -> None:
-    doc = plan(node("n1", "pick", args={"object": "blue_cylinder"}),
-               node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "bowl"}),
-               node("n3", "pick", deps=("n2",), args={"object": "red_cube"}))
+    doc = plan(
+        node("n1", "pick", args={"object": "blue_cylinder"}),
+        node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "bowl"}),
+        node("n3", "pick", deps=("n2",), args={"object": "red_cube"}),
+    )
     first = compile_plan(doc, scene)
     assert [n.id for n in first.nodes] == ["n1", "n2", "n3.open", "n3"]
     graph = first.to_graph()
@@ -78,7 +89,8 @@ def test_reprojection_repairs_the_suffix_from_the_current_scene(scene: SceneStat
 
 
 def test_a_running_node_is_kept_and_a_binder_that_finished_without_binding_leaves_the_variable_unbound(
-        hidden: dict[str, Any]) -> None:
+    hidden: dict[str, Any],
+) -> None:
     graph = compile_plan(SEARCH, SceneState.from_json(hidden)).to_graph()
     graph.mark_running("n1")
     running = reproject(graph, SceneState.from_json(hidden))
@@ -95,7 +107,11 @@ def test_applying_a_reprojection_that_changed_a_started_node_is_refused(hidden: 
     graph.mark_done("n1")
     graph.bind("target_drawer", "top_drawer")
     nodes = reproject(graph, SceneState.from_json(hidden)).to_nodes()
-    tampered = [type(nodes[0])(**{**nodes[0].to_json(), "deps": (), "pre": (), "eff": (), "kind": "cognitive",
-                                  "term": "changed"}), *nodes[1:]]
+    tampered = [
+        type(nodes[0])(
+            **{**nodes[0].to_json(), "deps": (), "pre": (), "eff": (), "kind": "cognitive", "term": "changed"}
+        ),
+        *nodes[1:],
+    ]
     with pytest.raises(HistoryInvarianceError):
         graph.replace_suffix(tampered)

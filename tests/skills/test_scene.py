@@ -23,29 +23,37 @@ def _set(data: dict[str, Any], path: tuple[Any, ...], value: Any) -> None:
     data[path[-1]] = value
 
 
-@pytest.mark.parametrize(("path", "value", "fragment"), [
-    (("format",), "harnesswam.scene/v0", "format"),
-    (("surprise",), 1, "surprise: unknown key"),
-    (("entities", "red_cube", "type"), "sofa", "entities.red_cube.type"),
-    (("entities", "Red Cube"), {"type": "object"}, "entities"),
-    (("entities", "top_drawer", "state", "open"), "yes", "entities.top_drawer.state.open"),
-    (("entities", "top_drawer", "state", "open"), 10**30, "entities.top_drawer.state.open"),
-    (("entities", "button", "state", "presses"), -1, "a count >= 0"),
-    (("entities", "plate", "state", "open"), True, "a plate has no 'open' state"),
-    (("entities", "plate", "state", "weight"), 3, "unknown state key"),
-    (("entities", "plate", "colour"), "red", "entities.plate.colour: unknown key"),
-    (("relations",), [{"predicate": "in", "subject": "red_cube", "object": "sofa"}], "relations[0].object"),
-    (("relations",), [{"predicate": "on", "subject": "red_cube", "object": "bowl"}], "a bowl takes 'in'"),
-    (("relations",), [{"predicate": "in", "subject": "plate", "object": "bowl"}], "only objects"),
-    (("relations",), [{"predicate": "in", "subject": "red_cube", "object": "bowl"},
-                      {"predicate": "on", "subject": "red_cube", "object": "plate"}], "already in 'bowl'"),
-    (("holding",), "plate", "holding"),
-    (("holding",), "red_cube", "also in 'top_drawer'"),
-    (("bindings",), {"d": "sofa"}, "bindings.d"),
-    (("entities",), [], "entities"),
-])
-def test_bad_scenes_name_the_path(scene_json: dict[str, Any], path: tuple[Any, ...], value: Any,
-                                  fragment: str) -> None:
+@pytest.mark.parametrize(
+    ("path", "value", "fragment"),
+    [
+        (("format",), "harnesswam.scene/v0", "format"),
+        (("surprise",), 1, "surprise: unknown key"),
+        (("entities", "red_cube", "type"), "sofa", "entities.red_cube.type"),
+        (("entities", "Red Cube"), {"type": "object"}, "entities"),
+        (("entities", "top_drawer", "state", "open"), "yes", "entities.top_drawer.state.open"),
+        (("entities", "top_drawer", "state", "open"), 10**30, "entities.top_drawer.state.open"),
+        (("entities", "button", "state", "presses"), -1, "a count >= 0"),
+        (("entities", "plate", "state", "open"), True, "a plate has no 'open' state"),
+        (("entities", "plate", "state", "weight"), 3, "unknown state key"),
+        (("entities", "plate", "colour"), "red", "entities.plate.colour: unknown key"),
+        (("relations",), [{"predicate": "in", "subject": "red_cube", "object": "sofa"}], "relations[0].object"),
+        (("relations",), [{"predicate": "on", "subject": "red_cube", "object": "bowl"}], "a bowl takes 'in'"),
+        (("relations",), [{"predicate": "in", "subject": "plate", "object": "bowl"}], "only objects"),
+        (
+            ("relations",),
+            [
+                {"predicate": "in", "subject": "red_cube", "object": "bowl"},
+                {"predicate": "on", "subject": "red_cube", "object": "plate"},
+            ],
+            "already in 'bowl'",
+        ),
+        (("holding",), "plate", "holding"),
+        (("holding",), "red_cube", "also in 'top_drawer'"),
+        (("bindings",), {"d": "sofa"}, "bindings.d"),
+        (("entities",), [], "entities"),
+    ],
+)
+def test_bad_scenes_name_the_path(scene_json: dict[str, Any], path: tuple[Any, ...], value: Any, fragment: str) -> None:
     _set(scene_json, path, value)
     with pytest.raises(UserError) as info:
         SceneState.from_json(scene_json, source="s.json")
@@ -60,8 +68,11 @@ def test_not_an_object() -> None:
 
 def test_load_reports_bad_files(tmp_path: Any) -> None:
     bad = tmp_path / "bad.json"
-    for text, fragment in [("{", "not valid JSON"), ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
-                           ("1" * 5000, "unreadable JSON value")]:
+    for text, fragment in [
+        ("{", "not valid JSON"),
+        ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+        ("1" * 5000, "unreadable JSON value"),
+    ]:
         bad.write_text(text)
         with pytest.raises(UserError, match=fragment):
             SceneState.load(bad)

@@ -49,10 +49,35 @@ def test_examples_validate() -> None:
 
 
 PLAN = Draft202012Validator(json_schema("plan"))
-TRICKY = st.sampled_from(["", " ", "?", "?1x", "?ok", "n 1", "-n", "x" * 201, 10**12, -1, 0, 1.5, True, None, [],
-                          {}, ["n0", "n0"], {"Bad Key": "x"}, {"object": ""}, {"object": "?"}, "drawer", "\ud800"])
-KEYS = st.sampled_from(["id", "op", "args", "deps", "kind", "pre", "eff", "term", "rec", "required", "prompt",
-                        "budget", "origin", "bogus"])
+TRICKY = st.sampled_from(
+    [
+        "",
+        " ",
+        "?",
+        "?1x",
+        "?ok",
+        "n 1",
+        "-n",
+        "x" * 201,
+        10**12,
+        -1,
+        0,
+        1.5,
+        True,
+        None,
+        [],
+        {},
+        ["n0", "n0"],
+        {"Bad Key": "x"},
+        {"object": ""},
+        {"object": "?"},
+        "drawer",
+        "\ud800",
+    ]
+)
+KEYS = st.sampled_from(
+    ["id", "op", "args", "deps", "kind", "pre", "eff", "term", "rec", "required", "prompt", "budget", "origin", "bogus"]
+)
 
 
 @st.composite
@@ -101,8 +126,10 @@ def _surrogates(doc: Any) -> bool:
 
 
 def test_lone_surrogates_are_invalid_structure() -> None:
-    doc = {"format": "harnesswam.plan/v1", "nodes": [{"id": "n1", "op": "\ud800", "args": {}, "deps": [],
-                                                       "kind": "motor"}]}
+    doc = {
+        "format": "harnesswam.plan/v1",
+        "nodes": [{"id": "n1", "op": "\ud800", "args": {}, "deps": [], "kind": "motor"}],
+    }
     scene = SceneState.load(EXAMPLES / "drawer_to_plate.scene.json")
     result = compile_plan(doc, scene)
     assert not result.executable and result.invalid_input and result.violations[0].node == "n1"
@@ -111,21 +138,34 @@ def test_lone_surrogates_are_invalid_structure() -> None:
 
 DECISION = Draft202012Validator(json_schema("decision"))
 FACT = st.fixed_dictionaries(
-    {"subject": st.sampled_from(["red_cube", ""]), "predicate": st.sampled_from(["in", "open"]),
-     "status": st.sampled_from(["observed", "inferred", "unknown", "seen"])},
-    optional={"object": st.one_of(st.none(), st.just("top_drawer"), st.just(3)),
-              "value": st.one_of(st.booleans(), st.integers(-5, 5), st.just("x"), st.none(), st.just([1])),
-              "confidence": st.one_of(st.floats(-0.5, 1.5), st.just(1), st.just(True)),
-              "evidence": st.one_of(st.lists(st.sampled_from(["k1", "k2", ""]), max_size=2), st.just("k1")),
-              "extra": st.just(1)})
+    {
+        "subject": st.sampled_from(["red_cube", ""]),
+        "predicate": st.sampled_from(["in", "open"]),
+        "status": st.sampled_from(["observed", "inferred", "unknown", "seen"]),
+    },
+    optional={
+        "object": st.one_of(st.none(), st.just("top_drawer"), st.just(3)),
+        "value": st.one_of(st.booleans(), st.integers(-5, 5), st.just("x"), st.none(), st.just([1])),
+        "confidence": st.one_of(st.floats(-0.5, 1.5), st.just(1), st.just(True)),
+        "evidence": st.one_of(st.lists(st.sampled_from(["k1", "k2", ""]), max_size=2), st.just("k1")),
+        "extra": st.just(1),
+    },
+)
 DECISIONS = st.fixed_dictionaries(
-    {"outcome": st.sampled_from(["success", "failure", "uncertain", "maybe"]),
-     "decision": st.sampled_from(["continue", "advance", "observe", "replan", "recover", "terminate", "jump"])},
-    optional={"belief_delta": st.lists(FACT, max_size=2),
-              "binding_delta": st.dictionaries(st.sampled_from(["d", "x", "9bad"]),
-                                               st.one_of(st.none(), st.sampled_from(["top_drawer", "Bad Id"]))),
-              "revise": st.one_of(st.booleans(), st.just(1)), "reason": st.text(max_size=5),
-              "format": st.sampled_from(["harnesswam.decision/v1", "v0"])})
+    {
+        "outcome": st.sampled_from(["success", "failure", "uncertain", "maybe"]),
+        "decision": st.sampled_from(["continue", "advance", "observe", "replan", "recover", "terminate", "jump"]),
+    },
+    optional={
+        "belief_delta": st.lists(FACT, max_size=2),
+        "binding_delta": st.dictionaries(
+            st.sampled_from(["d", "x", "9bad"]), st.one_of(st.none(), st.sampled_from(["top_drawer", "Bad Id"]))
+        ),
+        "revise": st.one_of(st.booleans(), st.just(1)),
+        "reason": st.text(max_size=5),
+        "format": st.sampled_from(["harnesswam.decision/v1", "v0"]),
+    },
+)
 
 
 @settings(max_examples=200, deadline=None)

@@ -28,23 +28,41 @@ CASES: dict[ViolationCode, tuple[dict[str, Any], str | None, str]] = {
     V.MISSING_DEPENDENCY: (plan(node("n1", "go_home", deps=("zz",))), "n1", "'zz'"),
     V.CYCLE: (plan(node("a", "go_home", deps=("b",)), node("b", "go_home", deps=("a",))), "a", "a -> b -> a"),
     V.UNKNOWN_OPERATOR: (plan(node("n1", "teleport", args=RED)), "n1", "'teleport'"),
-    V.UNSUPPORTED_OPERATOR: (plan(node("n1", "pour", args={"object": "red_cube", "target": "bowl"})), "n1",
-                             "scripted-tabletop"),
+    V.UNSUPPORTED_OPERATOR: (
+        plan(node("n1", "pour", args={"object": "red_cube", "target": "bowl"})),
+        "n1",
+        "scripted-tabletop",
+    ),
     V.KIND_MISMATCH: (plan(node("n1", "observe", args={"target": "bowl"}, kind="motor")), "n1", "cognitive"),
     V.MISSING_ARGUMENT: (plan(node("n1", "pick")), "n1", "['object']"),
-    V.UNEXPECTED_ARGUMENT: (plan(node("n1", "pick", args={"object": "blue_cylinder", "speed": "fast"})), "n1",
-                            "'speed'"),
+    V.UNEXPECTED_ARGUMENT: (
+        plan(node("n1", "pick", args={"object": "blue_cylinder", "speed": "fast"})),
+        "n1",
+        "'speed'",
+    ),
     V.UNKNOWN_ENTITY: (plan(node("n1", "pick", args={"object": "green_cube"})), "n1", "'green_cube'"),
-    V.AMBIGUOUS_ENTITY: (plan(node("n1", "pick", args={"object": "the object"})), "n1",
-                         "['blue_cylinder', 'red_cube']"),
+    V.AMBIGUOUS_ENTITY: (
+        plan(node("n1", "pick", args={"object": "the object"})),
+        "n1",
+        "['blue_cylinder', 'red_cube']",
+    ),
     V.TYPE_MISMATCH: (plan(node("n1", "pick", args={"object": "plate"})), "n1", "graspable"),
     V.UNKNOWN_VARIABLE: (plan(node("n1", "pick", args={"object": "?thing"})), "n1", "?thing"),
-    V.UNBOUND_VARIABLE: (plan(node("n1", "open", args={"target": "?d"}), variables=({"name": "d", "type": "drawer"},)),
-                         "n1", "?d"),
-    V.INVALID_CONDITION: (plan(node("n1", "pick", args=BLUE, pre=["holding(blue_cylinder"])), "n1",
-                          "holding(blue_cylinder"),
-    V.EFFECT_CONFLICT: (plan(node("n1", "pick", args=BLUE, eff=["on(blue_cylinder, plate)"])), "n1",
-                        "on(blue_cylinder, plate)"),
+    V.UNBOUND_VARIABLE: (
+        plan(node("n1", "open", args={"target": "?d"}), variables=({"name": "d", "type": "drawer"},)),
+        "n1",
+        "?d",
+    ),
+    V.INVALID_CONDITION: (
+        plan(node("n1", "pick", args=BLUE, pre=["holding(blue_cylinder"])),
+        "n1",
+        "holding(blue_cylinder",
+    ),
+    V.EFFECT_CONFLICT: (
+        plan(node("n1", "pick", args=BLUE, eff=["on(blue_cylinder, plate)"])),
+        "n1",
+        "on(blue_cylinder, plate)",
+    ),
 }
 
 

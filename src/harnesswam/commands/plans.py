@@ -16,12 +16,15 @@ EXAMPLES_DIR = Path(__file__).resolve().parents[3] / "examples" / "plans"
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
-    app.command("compile", help="Project a raw plan onto a WAM's executable space (exit 0 executable, "
-                "3 infeasible, 2 invalid input).")(compile_command)
+    app.command(
+        "compile",
+        help="Project a raw plan onto a WAM's executable space (exit 0 executable, 3 infeasible, 2 invalid input).",
+    )(compile_command)
     app.command("schema", help="Print the JSON Schema of a format: plan, scene, compiled or decision.")(schema_command)
     app.command("demo", help="Compile an example plan against its scene and print the result.")(demo_command)
     app.command("diagnose", help="Plan-level diagnostics of a plan against a reference decomposition.")(
-        diagnose_command)
+        diagnose_command
+    )
 
 
 def compile_command(
@@ -81,16 +84,19 @@ def diagnose_command(
     from harnesswam.eval.diagnostics import diagnose
     from harnesswam.skills.scene import SceneState, read_json
 
-    result = diagnose(read_json(plan, "plan"), read_json(reference, "reference"), SceneState.load(scene),
-                      _profile(capabilities))
+    result = diagnose(
+        read_json(plan, "plan"), read_json(reference, "reference"), SceneState.load(scene), _profile(capabilities)
+    )
     print(json.dumps(result.to_json(), indent=2))
 
 
 def summary(result: Any) -> list[str]:
     """Readable lines describing a compile result."""
     if not result.executable:
-        return ["verdict: INFEASIBLE", *(f"  violation {v.code.value} at {v.node}: {v.message}"
-                                         for v in result.violations)]
+        return [
+            "verdict: INFEASIBLE",
+            *(f"  violation {v.code.value} at {v.node}: {v.message}" for v in result.violations),
+        ]
     lines = [f"verdict: EXECUTABLE ({len(result.nodes)} node(s) for profile {result.profile!r})"]
     for n in result.nodes:
         shown = n.prompt if n.prompt is not None else f"<{n.kind} {n.op} {dict(n.args)}>"

@@ -96,8 +96,7 @@ def _alias(value: Any, scene: SceneState) -> Any:
     return match.entity if match.status in (Resolution.EXACT, Resolution.ALIAS) else value
 
 
-def diagnose(plan: Any, reference: Any, scene: SceneState, profile: CapabilityProfile | None = None
-             ) -> PlanDiagnostics:
+def diagnose(plan: Any, reference: Any, scene: SceneState, profile: CapabilityProfile | None = None) -> PlanDiagnostics:
     """Score a proposed plan against a reference decomposition at the raw, normalized and projected stages."""
     profile = profile or CapabilityProfile.scripted_tabletop()
     ref = check_reference(reference, profile)
@@ -143,8 +142,9 @@ def aggregate(items: Iterable[PlanDiagnostics]) -> dict[str, StageScores]:
     items = list(items)
     if not items:
         return {s: StageScores(0.0, 0.0, 0.0, 0.0) for s in STAGES}
-    return {s: StageScores(*(sum(getattr(getattr(d, s), m) for d in items) / len(items) for m in METRICS))
-            for s in STAGES}
+    return {
+        s: StageScores(*(sum(getattr(getattr(d, s), m) for d in items) / len(items) for m in METRICS)) for s in STAGES
+    }
 
 
 def to_markdown(table: Mapping[str, StageScores]) -> str:
@@ -183,8 +183,9 @@ def _node_syntax(n: Any, model: PlanModel, profile: CapabilityProfile) -> bool:
             return False
         roles, allowed = set(), set(o.cognitive[n.op].roles)
     declared = {v.name for v in model.variables}
-    values_ok = all(v[1:] in declared if v.startswith("?") else (r == "relation" or set(v) <= _ID)
-                    for r, v in n.args.items())
+    values_ok = all(
+        v[1:] in declared if v.startswith("?") else (r == "relation" or set(v) <= _ID) for r, v in n.args.items()
+    )
     return roles <= set(n.args) <= allowed and values_ok
 
 
@@ -239,11 +240,15 @@ def _ancestor(a: str, b: str, deps: Mapping[str, Sequence[str]]) -> bool:
     return False
 
 
-def _binding(pairs: Mapping[int, int], nodes: Sequence[Mapping[str, Any]], ref: PlanModel, scene: SceneState
-             ) -> float:
+def _binding(pairs: Mapping[int, int], nodes: Sequence[Mapping[str, Any]], ref: PlanModel, scene: SceneState) -> float:
     bound = scene.bound()
-    slots = [(j, r, v) for j, n in enumerate(ref.nodes) if n.kind == "motor" for r, v in n.args.items()
-             if r != "relation" and not (n.op in COMPOSITES and r in COMPOSITES[n.op].count_roles)]
+    slots = [
+        (j, r, v)
+        for j, n in enumerate(ref.nodes)
+        if n.kind == "motor"
+        for r, v in n.args.items()
+        if r != "relation" and not (n.op in COMPOSITES and r in COMPOSITES[n.op].count_roles)
+    ]
     if not slots:
         return 1.0
     hits = 0

@@ -59,15 +59,15 @@ def reproject(graph: Any, scene: SceneState, profile: CapabilityProfile | None =
     check_profile(profile)
     started = set(graph.started())
     fixed = {n.id: n for n in graph.nodes if n.id in started}
-    binders = {n.id: set(n.variables()) for n in fixed.values()
-               if graph.status(n.id) is NodeStatus.RUNNING and _binds(n.op)}
+    binders = {
+        n.id: set(n.variables()) for n in fixed.values() if graph.status(n.id) is NodeStatus.RUNNING and _binds(n.op)
+    }
     pending = [n.to_json() for n in graph.nodes if n.id not in started]
     variables = [v.to_json() for v in graph.variables]
     merged = SceneState(scene.entities, scene.relations, scene.holding, {**scene.bindings, **graph.bindings})
     if not pending:
         return _finish(CompiledPlan(graph.instruction, profile.name, tuple(variables), ()), fixed)
-    doc = {"format": "harnesswam.plan/v1", "instruction": graph.instruction, "variables": variables,
-           "nodes": pending}
+    doc = {"format": "harnesswam.plan/v1", "instruction": graph.instruction, "variables": variables, "nodes": pending}
     result = _compile(doc, merged, profile, fixed=fixed, binders=binders)
     return _finish(result, fixed) if isinstance(result, CompiledPlan) else result
 
@@ -81,8 +81,10 @@ def check_profile(profile: CapabilityProfile) -> None:
             raise UserError(f"capability profile {profile.name!r}: {name!r} is not a primitive of the ontology")
         extra = set(cap.roles) - set(prim.roles) - {"relation"}
         if extra:
-            raise UserError(f"capability profile {profile.name!r}: template of {name!r} uses unknown roles "
-                            f"{sorted(extra)}; {name} has {list(prim.roles)}")
+            raise UserError(
+                f"capability profile {profile.name!r}: template of {name!r} uses unknown roles "
+                f"{sorted(extra)}; {name} has {list(prim.roles)}"
+            )
 
 
 def _binds(op: str) -> bool:
@@ -90,15 +92,17 @@ def _binds(op: str) -> bool:
     return cog is not None and cog.binds
 
 
-def _compile(plan: Any, scene: SceneState, profile: CapabilityProfile, fixed: Mapping[str, Any],
-             binders: Mapping[str, set[str]]) -> CompiledPlan | Infeasible:
+def _compile(
+    plan: Any, scene: SceneState, profile: CapabilityProfile, fixed: Mapping[str, Any], binders: Mapping[str, set[str]]
+) -> CompiledPlan | Infeasible:
     instruction = plan.get("instruction", "") if isinstance(plan, dict) else ""
     instruction = instruction if isinstance(instruction, str) else ""
     try:
         model = PlanModel.model_validate(plan)
     except ValidationError as exc:
-        return Infeasible((Violation(V.INVALID_STRUCTURE, _error_node(plan, exc), first_error(exc)),),
-                          instruction, profile.name)
+        return Infeasible(
+            (Violation(V.INVALID_STRUCTURE, _error_node(plan, exc), first_error(exc)),), instruction, profile.name
+        )
     violations = _structure(model, fixed)
     if violations:
         return Infeasible(tuple(violations), model.instruction, profile.name)
@@ -160,7 +164,7 @@ def find_cycle(deps: Mapping[str, list[str]]) -> list[str] | None:
                 nxt = deps[nid][i]
                 if color[nxt] == 1:
                     path = [s for s, _ in stack]
-                    return [*path[path.index(nxt):], nxt]
+                    return [*path[path.index(nxt) :], nxt]
                 if color[nxt] == 0:
                     color[nxt] = 1
                     stack.append((nxt, 0))
@@ -173,11 +177,27 @@ def find_cycle(deps: Mapping[str, list[str]]) -> list[str] | None:
 def _finish(plan: CompiledPlan, fixed: Mapping[str, Any]) -> CompiledPlan:
     from harnesswam.skills.results import CompiledNode
 
-    kept = tuple(CompiledNode(id=n.id, op=n.op, args=dict(n.args), deps=n.deps, kind=str(n.kind), pre=n.pre,
-                              eff=n.eff, term=n.term, rec=n.rec, required=n.required, prompt=n.prompt,
-                              budget=n.budget, origin=n.origin) for n in fixed.values())
-    return CompiledPlan(plan.instruction, plan.profile, plan.variables, kept + plan.nodes, plan.repairs,
-                        plan.assumptions)
+    kept = tuple(
+        CompiledNode(
+            id=n.id,
+            op=n.op,
+            args=dict(n.args),
+            deps=n.deps,
+            kind=str(n.kind),
+            pre=n.pre,
+            eff=n.eff,
+            term=n.term,
+            rec=n.rec,
+            required=n.required,
+            prompt=n.prompt,
+            budget=n.budget,
+            origin=n.origin,
+        )
+        for n in fixed.values()
+    )
+    return CompiledPlan(
+        plan.instruction, plan.profile, plan.variables, kept + plan.nodes, plan.repairs, plan.assumptions
+    )
 
 
 __all__ = ["Work", "check_profile", "compile_plan", "find_cycle", "reproject"]

@@ -66,14 +66,28 @@ def _composites() -> dict[str, Composite]:
     obj, recv = Param("object", Trait.GRASPABLE), Param("target", Trait.RECEPTACLE)
     items = [
         Composite("transfer", "pick an object and place it in or on a target", (obj, recv), _transfer),
-        Composite("retrieve", "open a drawer, take an object out and place it at a target",
-                  (obj, Param("source", Trait.OPENABLE), recv), _retrieve),
-        Composite("put_away", "open a drawer, put an object in and close it",
-                  (obj, Param("target", Trait.OPENABLE)), _put_away),
-        Composite("look_inside", "open a drawer and look at what it holds", (Param("target", Trait.OPENABLE),),
-                  _look_inside),
-        Composite("press_times", "press a button a number of times", (Param("target", Trait.PRESSABLE),),
-                  _press_times, count_roles=("times",)),
+        Composite(
+            "retrieve",
+            "open a drawer, take an object out and place it at a target",
+            (obj, Param("source", Trait.OPENABLE), recv),
+            _retrieve,
+        ),
+        Composite(
+            "put_away",
+            "open a drawer, put an object in and close it",
+            (obj, Param("target", Trait.OPENABLE)),
+            _put_away,
+        ),
+        Composite(
+            "look_inside", "open a drawer and look at what it holds", (Param("target", Trait.OPENABLE),), _look_inside
+        ),
+        Composite(
+            "press_times",
+            "press a button a number of times",
+            (Param("target", Trait.PRESSABLE),),
+            _press_times,
+            count_roles=("times",),
+        ),
     ]
     return {c.name: c for c in items}
 

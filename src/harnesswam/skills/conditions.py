@@ -30,25 +30,30 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 from harnesswam.errors import UserError
 
-ARITY: Mapping[str, int] = {
-    "holding": 1,
-    "free_gripper": 0,
-    "open": 1,
-    "closed": 1,
-    "in": 2,
-    "on": 2,
-    "at": 2,
-    "visible": 1,
-    "accessible": 1,
-    "count": 2,
-}
+ARITY: Mapping[str, int] = MappingProxyType(
+    {
+        "holding": 1,
+        "free_gripper": 0,
+        "open": 1,
+        "closed": 1,
+        "in": 2,
+        "on": 2,
+        "at": 2,
+        "visible": 1,
+        "accessible": 1,
+        "count": 2,
+    }
+)
 DERIVED = frozenset({"accessible"})  # evaluated from the state, never asserted
 MAX_LENGTH = 500
-_TOKEN = re.compile(r"\s*(?:(?P<name>[A-Za-z_][A-Za-z0-9_]*)|(?P<var>\?[A-Za-z_][A-Za-z0-9_]*)|(?P<int>[+-]?\d{1,9})"
-                    r"|(?P<punct>[(),]))")
+_TOKEN = re.compile(
+    r"\s*(?:(?P<name>[A-Za-z_][A-Za-z0-9_]*)|(?P<var>\?[A-Za-z_][A-Za-z0-9_]*)|(?P<int>[+-]?\d{1,9})"
+    r"|(?P<punct>[(),]))"
+)
 
 
 class ConditionError(UserError):
@@ -115,7 +120,7 @@ def _tokenize(text: str) -> list[tuple[str, str]]:
     while pos < len(stripped):
         m = _TOKEN.match(stripped, pos)
         if m is None or m.end() == pos:
-            raise ConditionError(f"condition {text!r}: unexpected character {stripped[pos:pos + 1]!r} at {pos}")
+            raise ConditionError(f"condition {text!r}: unexpected character {stripped[pos : pos + 1]!r} at {pos}")
         kind = m.lastgroup or "punct"
         tokens.append((kind, m.group(kind)))
         pos = m.end()

@@ -19,34 +19,51 @@ from harnesswam.skills.composites import COMPOSITES
 from harnesswam.skills.ontology import EntityType, ontology
 from harnesswam.skills.scene import SceneState
 
-_PHRASES: Mapping[str, tuple[str, ...]] = MappingProxyType({
-    "pick": ("grab", "grasp", "take", "lift", "seize", "pick up", "grab up", "take up", "lift up", "get hold of"),
-    "place": ("put", "set", "drop", "lay", "deposit", "put down", "set down", "place down", "put on", "set on",
-              "place on", "put in", "place in", "drop in", "drop on"),
-    "release": ("ungrasp", "let go", "let go of", "drop off", "open gripper", "open the gripper"),
-    "open": ("pull out", "pull open", "slide open", "open up"),
-    "close": ("shut", "push in", "push closed", "slide closed", "slide shut", "close up"),
-    "press": ("hit", "tap", "click", "depress", "push button", "push the button", "press down"),
-    "go_home": ("home", "go home", "return home", "return to home", "move home", "reset pose", "go to home pose"),
-    "move_to": ("reach", "approach", "go to", "move over", "reach for", "move near"),
-    "retreat": ("withdraw", "back off", "move away"),
-    "push": ("shove", "nudge"),
-    "turn": ("rotate", "twist"),
-    "insert": ("put into", "slot in"),
-    "stack": ("pile", "stack on"),
-    "pour": ("tip", "pour into"),
-    "wipe": ("clean", "wipe down"),
-    "observe": ("look", "inspect", "check", "peek", "view", "examine", "look at", "look into"),
-    "verify": ("confirm", "check that", "make sure"),
-    "search": ("find", "locate", "look for", "search for"),
-    "count": ("tally", "count presses"),
-    "remember": ("memorize", "note", "store fact"),
-    "transfer": ("move", "bring", "carry", "relocate", "move object"),
-    "retrieve": ("fetch", "take out", "get out", "retrieve from"),
-    "put_away": ("store", "stow", "put back"),
-    "look_inside": ("look inside", "check inside", "peek inside", "peek into"),
-    "press_times": ("press repeatedly", "press n times"),
-})
+_PHRASES: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {
+        "pick": ("grab", "grasp", "take", "lift", "seize", "pick up", "grab up", "take up", "lift up", "get hold of"),
+        "place": (
+            "put",
+            "set",
+            "drop",
+            "lay",
+            "deposit",
+            "put down",
+            "set down",
+            "place down",
+            "put on",
+            "set on",
+            "place on",
+            "put in",
+            "place in",
+            "drop in",
+            "drop on",
+        ),
+        "release": ("ungrasp", "let go", "let go of", "drop off", "open gripper", "open the gripper"),
+        "open": ("pull out", "pull open", "slide open", "open up"),
+        "close": ("shut", "push in", "push closed", "slide closed", "slide shut", "close up"),
+        "press": ("hit", "tap", "click", "depress", "push button", "push the button", "press down"),
+        "go_home": ("home", "go home", "return home", "return to home", "move home", "reset pose", "go to home pose"),
+        "move_to": ("reach", "approach", "go to", "move over", "reach for", "move near"),
+        "retreat": ("withdraw", "back off", "move away"),
+        "push": ("shove", "nudge"),
+        "turn": ("rotate", "twist"),
+        "insert": ("put into", "slot in"),
+        "stack": ("pile", "stack on"),
+        "pour": ("tip", "pour into"),
+        "wipe": ("clean", "wipe down"),
+        "observe": ("look", "inspect", "check", "peek", "view", "examine", "look at", "look into"),
+        "verify": ("confirm", "check that", "make sure"),
+        "search": ("find", "locate", "look for", "search for"),
+        "count": ("tally", "count presses"),
+        "remember": ("memorize", "note", "store fact"),
+        "transfer": ("move", "bring", "carry", "relocate", "move object"),
+        "retrieve": ("fetch", "take out", "get out", "retrieve from"),
+        "put_away": ("store", "stow", "put back"),
+        "look_inside": ("look inside", "check inside", "peek inside", "peek into"),
+        "press_times": ("press repeatedly", "press n times"),
+    }
+)
 
 
 def _alias_table() -> dict[str, str]:
@@ -96,14 +113,48 @@ class EntityMatch:
 
 
 _ARTICLES = frozenset({"the", "a", "an", "that", "this", "one"})
-_POSITION = {"top": "top_drawer", "upper": "top_drawer", "highest": "top_drawer", "uppermost": "top_drawer",
-             "first": "top_drawer", "middle": "middle_drawer", "center": "middle_drawer", "centre": "middle_drawer",
-             "second": "middle_drawer", "bottom": "bottom_drawer", "lower": "bottom_drawer",
-             "lowest": "bottom_drawer", "third": "bottom_drawer", "last": "bottom_drawer"}
-_SYNONYMS = {"block": "cube", "box": "cube", "cubes": "cube", "blocks": "cube", "can": "cylinder",
-             "cylinders": "cylinder", "dish": "plate", "tray": "plate", "trash": "bin", "basket": "bin",
-             "bucket": "bin", "counter": "table", "tabletop": "table", "desk": "table", "switch": "button",
-             "drawers": "drawer", "item": "object", "thing": "object", "toy": "object", "grey": "gray"}
+_POSITION: Mapping[str, str] = MappingProxyType(
+    {
+        "top": "top_drawer",
+        "upper": "top_drawer",
+        "highest": "top_drawer",
+        "uppermost": "top_drawer",
+        "first": "top_drawer",
+        "middle": "middle_drawer",
+        "center": "middle_drawer",
+        "centre": "middle_drawer",
+        "second": "middle_drawer",
+        "bottom": "bottom_drawer",
+        "lower": "bottom_drawer",
+        "lowest": "bottom_drawer",
+        "third": "bottom_drawer",
+        "last": "bottom_drawer",
+    }
+)
+_SYNONYMS: Mapping[str, str] = MappingProxyType(
+    {
+        "block": "cube",
+        "box": "cube",
+        "cubes": "cube",
+        "blocks": "cube",
+        "can": "cylinder",
+        "cylinders": "cylinder",
+        "dish": "plate",
+        "tray": "plate",
+        "trash": "bin",
+        "basket": "bin",
+        "bucket": "bin",
+        "counter": "table",
+        "tabletop": "table",
+        "desk": "table",
+        "switch": "button",
+        "drawers": "drawer",
+        "item": "object",
+        "thing": "object",
+        "toy": "object",
+        "grey": "gray",
+    }
+)
 _TYPE_WORDS = frozenset(t.value for t in EntityType)
 
 

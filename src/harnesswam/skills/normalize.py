@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.skills.composites import COMPOSITES, Composite, parse_times
@@ -15,7 +16,9 @@ from harnesswam.skills.scene import SceneState
 from harnesswam.skills.schema import PlanModel, PlanNodeModel
 
 V, R = ViolationCode, RepairKind
-_RELATION_WORDS = {"in": "in", "into": "in", "inside": "in", "on": "on", "onto": "on", "on top of": "on"}
+_RELATION_WORDS: Mapping[str, str] = MappingProxyType(
+    {"in": "in", "into": "in", "inside": "in", "on": "on", "onto": "on", "on top of": "on"}
+)
 _RELATION_OPS = frozenset({"place", "transfer", "retrieve"})  # ops that may state the spatial relation
 
 
@@ -53,8 +56,9 @@ class _Ctx:
         self.violations.append(Violation(code, node, message))
 
 
-def normalize_nodes(model: PlanModel, scene: SceneState, profile: CapabilityProfile,
-                    ids: set[str] | None = None) -> tuple[list[Work], list[Repair], list[Violation]]:
+def normalize_nodes(
+    model: PlanModel, scene: SceneState, profile: CapabilityProfile, ids: set[str] | None = None
+) -> tuple[list[Work], list[Repair], list[Violation]]:
     """Normalize, type-check and expand every node; the works keep plan order."""
     var_types = {v.name: EntityType(v.type) for v in model.variables}
     ctx = _Ctx(scene, profile, var_types, set(ids or ()) | {n.id for n in model.nodes})
@@ -77,8 +81,12 @@ def _check_bindings(ctx: _Ctx) -> None:
     for var, ent in ctx.scene.bound().items():
         want = ctx.var_types.get(var)
         if want is not None and ctx.scene.entities[ent].type is not want:
-            ctx.violate(V.TYPE_MISMATCH, None, f"variable ?{var} is a {want.value} but the scene binds it to "
-                        f"{ent!r}, a {ctx.scene.entities[ent].type.value}")
+            ctx.violate(
+                V.TYPE_MISMATCH,
+                None,
+                f"variable ?{var} is a {want.value} but the scene binds it to "
+                f"{ent!r}, a {ctx.scene.entities[ent].type.value}",
+            )
 
 
 def _node(ctx: _Ctx, i: int, n: PlanNodeModel) -> list[Work]:
@@ -99,12 +107,29 @@ def _node(ctx: _Ctx, i: int, n: PlanNodeModel) -> list[Work]:
     pre = _conditions(ctx, n, n.pre, effect=False)
     eff = _conditions(ctx, n, n.eff, effect=True)
     if isinstance(spec, Primitive) and not ctx.profile.supports(op):
-        ctx.violate(V.UNSUPPORTED_OPERATOR, n.id, f"{op} is not executable by {ctx.profile.name!r} (it supports "
-                    f"{sorted(ctx.profile.primitives)})")
+        ctx.violate(
+            V.UNSUPPORTED_OPERATOR,
+            n.id,
+            f"{op} is not executable by {ctx.profile.name!r} (it supports {sorted(ctx.profile.primitives)})",
+        )
     if len(ctx.violations) > before:
         return []
-    base = Work(n.id, op, n.kind, args, list(n.deps), pre, eff, n.term, n.rec, n.required, n.budget, n.origin,
-                (i, 0, 0), n.prompt)
+    base = Work(
+        n.id,
+        op,
+        n.kind,
+        args,
+        list(n.deps),
+        pre,
+        eff,
+        n.term,
+        n.rec,
+        n.required,
+        n.budget,
+        n.origin,
+        (i, 0, 0),
+        n.prompt,
+    )
     if isinstance(spec, Composite):
         return _expand(ctx, base, spec, i)
     return [base]
@@ -121,8 +146,7 @@ def _args(ctx: _Ctx, n: PlanNodeModel, op: str, spec: Primitive | CognitiveOp | 
                 ctx.violate(V.TYPE_MISMATCH, n.id, f"{op}: {role} must be a whole number 1..50, got {value!r}")
             out[role] = value.strip()
         elif spec.param(role) is None:
-            ctx.violate(V.UNEXPECTED_ARGUMENT, n.id, f"{op} has no argument {role!r}; its roles are "
-                        f"{list(spec.roles)}")
+            ctx.violate(V.UNEXPECTED_ARGUMENT, n.id, f"{op} has no argument {role!r}; its roles are {list(spec.roles)}")
         else:
             resolved = _entity(ctx, n.id, op, role, value, spec.param(role))
             if resolved is not None:
@@ -143,8 +167,9 @@ def _entity(ctx: _Ctx, nid: str, op: str, role: str, value: str, param: Param) -
             ctx.violate(V.UNKNOWN_VARIABLE, nid, f"{op}.{role}: variable {value} is not declared in the plan")
             return None
         if not has_trait(vtype, param.trait):
-            ctx.violate(V.TYPE_MISMATCH, nid, f"{op}.{role} needs a {param.trait.value} entity; {value} is a "
-                        f"{vtype.value}")
+            ctx.violate(
+                V.TYPE_MISMATCH, nid, f"{op}.{role} needs a {param.trait.value} entity; {value} is a {vtype.value}"
+            )
         return value
     match = resolve_entity(value, ctx.scene)
     if match.status is Resolution.AMBIGUOUS:
@@ -157,8 +182,9 @@ def _entity(ctx: _Ctx, nid: str, op: str, role: str, value: str, param: Param) -
         ctx.repairs.append(Repair(R.RESOLVE_ALIAS, nid, f"{op}.{role}: {value!r} -> {match.entity!r}"))
     etype = ctx.scene.entities[match.entity].type
     if not has_trait(etype, param.trait):
-        ctx.violate(V.TYPE_MISMATCH, nid, f"{op}.{role} needs a {param.trait.value} entity; {match.entity!r} is "
-                    f"a {etype.value}")
+        ctx.violate(
+            V.TYPE_MISMATCH, nid, f"{op}.{role} needs a {param.trait.value} entity; {match.entity!r} is a {etype.value}"
+        )
     return match.entity
 
 
@@ -170,8 +196,7 @@ def _relation(ctx: _Ctx, nid: str, op: str, stated: str, target: str) -> None:
     ttype = ctx.var_types.get(target[1:]) if target.startswith("?") else ctx.scene.entities[target].type
     expected = relation_for(ttype) if ttype is not None else None
     if expected is not None and word != expected:
-        ctx.repairs.append(Repair(R.CORRECT_RELATION, nid, f"{op}: a {ttype.value} takes {expected!r}, not "
-                                  f"{stated!r}"))
+        ctx.repairs.append(Repair(R.CORRECT_RELATION, nid, f"{op}: a {ttype.value} takes {expected!r}, not {stated!r}"))
 
 
 def _set_relation(ctx: _Ctx, w: Work) -> None:
@@ -204,19 +229,37 @@ def _expand(ctx: _Ctx, base: Work, spec: Composite, i: int) -> list[Work]:
     steps = spec.expand(base.args)
     unsupported = sorted({s.op for s in steps if s.kind == "motor" and not ctx.profile.supports(s.op)})
     if unsupported:
-        ctx.violate(V.UNSUPPORTED_OPERATOR, base.id, f"{spec.name} expands to {unsupported}, which "
-                    f"{ctx.profile.name!r} cannot execute")
+        ctx.violate(
+            V.UNSUPPORTED_OPERATOR,
+            base.id,
+            f"{spec.name} expands to {unsupported}, which {ctx.profile.name!r} cannot execute",
+        )
         return []
     out: list[Work] = []
     for j, step in enumerate(steps):
         nid = unique_id(f"{base.id}.{step.op}", ctx.ids)
         deps = list(base.deps) if j == 0 else [out[-1].id]
         last = j == len(steps) - 1
-        out.append(Work(nid, step.op, step.kind, dict(step.args), deps, base.pre if j == 0 else (),
-                        base.eff if last else (), base.term if last else "", base.rec, base.required, None,
-                        f"expanded:{base.id}", (i, j, 0)))
-    ctx.repairs.append(Repair(R.EXPAND_COMPOSITE, base.id, f"{spec.name} -> {[w.op for w in out]} as "
-                              f"{[w.id for w in out]}"))
+        out.append(
+            Work(
+                nid,
+                step.op,
+                step.kind,
+                dict(step.args),
+                deps,
+                base.pre if j == 0 else (),
+                base.eff if last else (),
+                base.term if last else "",
+                base.rec,
+                base.required,
+                None,
+                f"expanded:{base.id}",
+                (i, j, 0),
+            )
+        )
+    ctx.repairs.append(
+        Repair(R.EXPAND_COMPOSITE, base.id, f"{spec.name} -> {[w.op for w in out]} as {[w.id for w in out]}")
+    )
     return out
 
 

@@ -42,9 +42,15 @@ class _Stop(Exception):
     """Raised inside the simulation when a node's preconditions fail."""
 
 
-def project(model: PlanModel, works: list[Work], repairs: list[Repair], scene: SceneState,
-            profile: CapabilityProfile, fixed: Mapping[str, Any], binders: Mapping[str, set[str]]
-            ) -> CompiledPlan | Infeasible:
+def project(
+    model: PlanModel,
+    works: list[Work],
+    repairs: list[Repair],
+    scene: SceneState,
+    profile: CapabilityProfile,
+    fixed: Mapping[str, Any],
+    binders: Mapping[str, set[str]],
+) -> CompiledPlan | Infeasible:
     """Simulate the normalized works and build the compiled plan, or the verdict of the first failure."""
     var_types = {v.name: EntityType(v.type) for v in model.variables}
     bound = {k: v for k, v in scene.bound().items() if k in var_types}
@@ -56,19 +62,38 @@ def project(model: PlanModel, works: list[Work], repairs: list[Repair], scene: S
         return Infeasible(tuple(sim.violations), model.instruction, profile.name)
     nodes = tuple(_compiled(w) for w in sorted(sim.works.values(), key=lambda w: w.pos) if w.id not in sim.dropped)
     variables = tuple({"name": v.name, "type": v.type, "description": v.description} for v in model.variables)
-    return CompiledPlan(model.instruction, profile.name, variables, nodes, tuple(sim.repairs),
-                        tuple(sim.assumptions))
+    return CompiledPlan(model.instruction, profile.name, variables, nodes, tuple(sim.repairs), tuple(sim.assumptions))
 
 
 def _compiled(w: Work) -> CompiledNode:
-    return CompiledNode(id=w.id, op=w.op, args=dict(w.args), deps=tuple(w.deps), kind=w.kind,
-                        pre=tuple(str(x) for x in w.pre), eff=tuple(str(x) for x in w.eff), term=w.term,
-                        rec=w.rec, required=w.required, prompt=w.prompt, budget=w.budget, origin=w.origin)
+    return CompiledNode(
+        id=w.id,
+        op=w.op,
+        args=dict(w.args),
+        deps=tuple(w.deps),
+        kind=w.kind,
+        pre=tuple(str(x) for x in w.pre),
+        eff=tuple(str(x) for x in w.eff),
+        term=w.term,
+        rec=w.rec,
+        required=w.required,
+        prompt=w.prompt,
+        budget=w.budget,
+        origin=w.origin,
+    )
 
 
 class _Sim:
-    def __init__(self, world: World, profile: CapabilityProfile, bound: Mapping[str, str], works: list[Work],
-                 fixed: Mapping[str, Any], binders: Mapping[str, set[str]], repairs: list[Repair]) -> None:
+    def __init__(
+        self,
+        world: World,
+        profile: CapabilityProfile,
+        bound: Mapping[str, str],
+        works: list[Work],
+        fixed: Mapping[str, Any],
+        binders: Mapping[str, set[str]],
+        repairs: list[Repair],
+    ) -> None:
         self.world, self.profile, self.bound, self.fixed = world, profile, dict(bound), fixed
         self.subst = {f"?{k}": v for k, v in bound.items()}
         self.works: dict[str, Work] = {w.id: w for w in works}
@@ -82,8 +107,12 @@ class _Sim:
         self.prompts: dict[tuple[str, tuple[tuple[str, str], ...]], str] = {}  # render cache of this compile
         self.slots: dict[tuple[int, int], int] = {}  # nodes inserted so far before each plan/expansion node
         self.instances: dict[tuple[str, tuple[tuple[str, str], ...]], Any] = {}  # instantiated primitives
-        self.uses_variables = bool(world.var_types or bound or self.external_binds or
-                                   any(v.startswith("?") for w in works for v in w.args.values()))
+        self.uses_variables = bool(
+            world.var_types
+            or bound
+            or self.external_binds
+            or any(v.startswith("?") for w in works for v in w.args.values())
+        )
 
     # -- order ----------------------------------------------------------------------------------------------------
 
@@ -154,8 +183,12 @@ class _Sim:
             target = args.get("target", "")
             relation = relation_for(self.world.types[target]) if target in self.world.types else None
             term = _fill(prim.term, {**args, "relation": relation or "at"})
-            self.instances[key] = ([x.substitute(args) for x in prim.pre], [x.substitute(args) for x in prim.eff],
-                                   term, prim.rec)
+            self.instances[key] = (
+                [x.substitute(args) for x in prim.pre],
+                [x.substitute(args) for x in prim.eff],
+                term,
+                prim.rec,
+            )
         return self.instances[key]
 
     def _redirect(self, deps: list[str]) -> list[str]:
@@ -170,8 +203,12 @@ class _Sim:
         for role, value in w.args.items():
             var = value[1:] if value.startswith("?") else None
             if var is not None and var not in self.bound and var not in above:
-                self._fail(V.UNBOUND_VARIABLE, w, f"{w.op}.{role} uses {value}, which the scene does not bind and "
-                           "no earlier cognitive node (observe, search, bind) on which it depends mentions")
+                self._fail(
+                    V.UNBOUND_VARIABLE,
+                    w,
+                    f"{w.op}.{role} uses {value}, which the scene does not bind and "
+                    "no earlier cognitive node (observe, search, bind) on which it depends mentions",
+                )
 
     def _check(self, w: Work, pre: list[Literal]) -> None:
         failed = []
@@ -181,8 +218,9 @@ class _Sim:
                 code = V.HOLDING_CONFLICT if lit.predicate in _HOLDING_PREDICATES else V.PRECONDITION_VIOLATED
                 failed.append(Violation(code, w.id, f"{w.op}({_show(w.args)}) needs {lit}, but {self._why(lit)}"))
             elif value is None:
-                self.assumptions.append(Assumption(w.id, str(lit), f"{lit} is unknown in the scene state; assumed "
-                                                   "to hold"))
+                self.assumptions.append(
+                    Assumption(w.id, str(lit), f"{lit} is unknown in the scene state; assumed to hold")
+                )
             else:
                 self._depend(w, lit)
         if failed:
@@ -195,8 +233,13 @@ class _Sim:
             if src is None or src == w.id or src in w.deps or self._is_ancestor(src, w):
                 continue
             w.deps.append(src)
-            self.repairs.append(Repair(R.INSERT_DEPENDENCY, w.id, f"{w.id} needs {lit}, which {src} establishes; "
-                                       f"added the edge {src} -> {w.id}"))
+            self.repairs.append(
+                Repair(
+                    R.INSERT_DEPENDENCY,
+                    w.id,
+                    f"{w.id} needs {lit}, which {src} establishes; added the edge {src} -> {w.id}",
+                )
+            )
 
     def _is_ancestor(self, a: str, w: Work) -> bool:
         floor, seen, stack = self.topo.get(a, -1), set(), list(w.deps)
@@ -214,8 +257,11 @@ class _Sim:
         for lit in w.eff:
             lit = lit.substitute(self.subst)
             if self.world.evaluate(lit) is False:
-                self._fail(V.EFFECT_CONFLICT, w, f"{w.op}({_show(w.args)}) is declared to make {lit} true, but "
-                           f"after it {self._why(lit)}")
+                self._fail(
+                    V.EFFECT_CONFLICT,
+                    w,
+                    f"{w.op}({_show(w.args)}) is declared to make {lit} true, but after it {self._why(lit)}",
+                )
             self.world.apply(lit, w.id)
 
     def _fail(self, code: ViolationCode, w: Work, message: str) -> None:
@@ -254,13 +300,26 @@ class _Sim:
     def _insert_open_for(self, w: Work, entity: str) -> None:
         drawer = self.world.blocking_drawer(entity)
         if drawer is not None and self.profile.supports("open") and not (w.op == "close" and entity == drawer):
-            self._insert(w, "open", {"target": drawer}, R.INSERT_OPEN, f"{entity} is inside the closed {drawer}"
-                         if entity != drawer else f"{drawer} is closed")
+            self._insert(
+                w,
+                "open",
+                {"target": drawer},
+                R.INSERT_OPEN,
+                f"{entity} is inside the closed {drawer}" if entity != drawer else f"{drawer} is closed",
+            )
 
     def _insert(self, w: Work, op: str, args: dict[str, str], kind: RepairKind, why: str) -> None:
         slot = self.slots[w.pos[:2]] = self.slots.get(w.pos[:2], 0) + 1
-        new = Work(unique_id(f"{w.id}.{op}", self.ids), op, "motor", args, list(w.deps), required=w.required,
-                   origin=f"repair:{kind.value}", pos=(w.pos[0], w.pos[1], -100 + slot))
+        new = Work(
+            unique_id(f"{w.id}.{op}", self.ids),
+            op,
+            "motor",
+            args,
+            list(w.deps),
+            required=w.required,
+            origin=f"repair:{kind.value}",
+            pos=(w.pos[0], w.pos[1], -100 + slot),
+        )
         self.works[new.id] = new
         self.step(new, allow_repairs=False)
         w.deps.append(new.id)
@@ -291,8 +350,7 @@ class _Sim:
                 return f"{a[0]} is not openable"
             case "accessible":
                 blocker = world.blocking_drawer(a[0])
-                return f"{a[0]} is inside the closed {blocker}" if blocker and blocker != a[0] else \
-                    f"{a[0]} is closed"
+                return f"{a[0]} is inside the closed {blocker}" if blocker and blocker != a[0] else f"{a[0]} is closed"
             case "count":
                 return f"{a[0]} has been pressed {world.presses.get(a[0])} time(s)"
             case "in" | "on" | "at":

@@ -38,8 +38,12 @@ class ViolationCode(enum.StrEnum):
 
 
 INPUT_CODES = frozenset(
-    {ViolationCode.INVALID_STRUCTURE, ViolationCode.DUPLICATE_NODE, ViolationCode.MISSING_DEPENDENCY,
-     ViolationCode.CYCLE}
+    {
+        ViolationCode.INVALID_STRUCTURE,
+        ViolationCode.DUPLICATE_NODE,
+        ViolationCode.MISSING_DEPENDENCY,
+        ViolationCode.CYCLE,
+    }
 )
 
 
@@ -112,9 +116,19 @@ class CompiledNode:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "id": self.id, "op": self.op, "args": dict(sorted(self.args.items())), "deps": list(self.deps),
-            "kind": self.kind, "pre": list(self.pre), "eff": list(self.eff), "term": self.term, "rec": self.rec,
-            "required": self.required, "prompt": self.prompt, "budget": self.budget, "origin": self.origin,
+            "id": self.id,
+            "op": self.op,
+            "args": dict(sorted(self.args.items())),
+            "deps": list(self.deps),
+            "kind": self.kind,
+            "pre": list(self.pre),
+            "eff": list(self.eff),
+            "term": self.term,
+            "rec": self.rec,
+            "required": self.required,
+            "prompt": self.prompt,
+            "budget": self.budget,
+            "origin": self.origin,
         }
 
 
@@ -138,14 +152,22 @@ class CompiledPlan:
 
     def to_plan(self) -> dict[str, Any]:
         """This plan as a raw plan document (re-projecting it returns it unchanged)."""
-        return {"format": "harnesswam.plan/v1", "instruction": self.instruction,
-                "variables": [dict(v) for v in self.variables], "nodes": [n.to_json() for n in self.nodes]}
+        return {
+            "format": "harnesswam.plan/v1",
+            "instruction": self.instruction,
+            "variables": [dict(v) for v in self.variables],
+            "nodes": [n.to_json() for n in self.nodes],
+        }
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "format": COMPILED_FORMAT, "status": "executable", "instruction": self.instruction,
-            "profile": self.profile, "variables": [dict(v) for v in self.variables],
-            "nodes": [n.to_json() for n in self.nodes], "repairs": [r.to_json() for r in self.repairs],
+            "format": COMPILED_FORMAT,
+            "status": "executable",
+            "instruction": self.instruction,
+            "profile": self.profile,
+            "variables": [dict(v) for v in self.variables],
+            "nodes": [n.to_json() for n in self.nodes],
+            "repairs": [r.to_json() for r in self.repairs],
             "assumptions": [a.to_json() for a in self.assumptions],
         }
 
@@ -153,9 +175,24 @@ class CompiledPlan:
         """The nodes as `state.graph.Node`s (for `TaskGraph.replace_suffix` after `reproject`)."""
         from harnesswam.state.graph import Node, NodeKind
 
-        return [Node(id=n.id, op=n.op, args=dict(n.args), deps=n.deps, kind=NodeKind(n.kind), pre=n.pre,
-                     eff=n.eff, term=n.term, rec=n.rec, required=n.required, prompt=n.prompt, budget=n.budget,
-                     origin=n.origin) for n in self.nodes]
+        return [
+            Node(
+                id=n.id,
+                op=n.op,
+                args=dict(n.args),
+                deps=n.deps,
+                kind=NodeKind(n.kind),
+                pre=n.pre,
+                eff=n.eff,
+                term=n.term,
+                rec=n.rec,
+                required=n.required,
+                prompt=n.prompt,
+                budget=n.budget,
+                origin=n.origin,
+            )
+            for n in self.nodes
+        ]
 
     def to_variables(self) -> list[Any]:
         """The variables as `state.graph.Variable`s."""
@@ -167,8 +204,9 @@ class CompiledPlan:
         """A pending `TaskGraph` of this plan for the runtime (with `bindings` as its beta)."""
         from harnesswam.state.graph import TaskGraph
 
-        return TaskGraph(self.to_nodes(), self.to_variables(), bindings=dict(bindings or {}),
-                         instruction=self.instruction)
+        return TaskGraph(
+            self.to_nodes(), self.to_variables(), bindings=dict(bindings or {}), instruction=self.instruction
+        )
 
 
 @dataclass(frozen=True)
@@ -192,5 +230,10 @@ class Infeasible:
         return tuple(v.code for v in self.violations)
 
     def to_json(self) -> dict[str, Any]:
-        return {"format": COMPILED_FORMAT, "status": "infeasible", "instruction": self.instruction,
-                "profile": self.profile, "violations": [v.to_json() for v in self.violations]}
+        return {
+            "format": COMPILED_FORMAT,
+            "status": "infeasible",
+            "instruction": self.instruction,
+            "profile": self.profile,
+            "violations": [v.to_json() for v in self.violations],
+        }

@@ -24,7 +24,7 @@ StateValue = bool | int | str | None
 STATE_KEYS: Mapping[str, frozenset[EntityType] | None] = MappingProxyType(
     {"open": frozenset({EntityType.DRAWER}), "presses": frozenset({EntityType.BUTTON}), "visible": None}
 )
-_STATE_TYPES = {"open": bool, "presses": int, "visible": bool}
+_STATE_TYPES: Mapping[str, type] = MappingProxyType({"open": bool, "presses": int, "visible": bool})
 
 
 @dataclass(frozen=True)
@@ -73,10 +73,11 @@ class SceneState:
     def to_json(self) -> dict[str, Any]:
         return {
             "format": SCENE_FORMAT,
-            "entities": {e.id: {"type": e.type.value, "state": dict(e.state), "attributes": dict(e.attributes)}
-                         for e in self.entities.values()},
-            "relations": [{"predicate": r.predicate, "subject": r.subject, "object": r.object}
-                          for r in self.relations],
+            "entities": {
+                e.id: {"type": e.type.value, "state": dict(e.state), "attributes": dict(e.attributes)}
+                for e in self.entities.values()
+            },
+            "relations": [{"predicate": r.predicate, "subject": r.subject, "object": r.object} for r in self.relations],
             "holding": self.holding,
             "bindings": dict(self.bindings),
         }
@@ -106,8 +107,9 @@ class SceneState:
             relations.append(Relation(rm.predicate, rm.subject, rm.object))
         if model.holding is not None and model.holding in located:
             raise UserError(f"{source}: holding: {model.holding!r} is held but also {located[model.holding]}")
-        if model.holding is not None and (model.holding not in entities
-                                          or entities[model.holding].type is not EntityType.OBJECT):
+        if model.holding is not None and (
+            model.holding not in entities or entities[model.holding].type is not EntityType.OBJECT
+        ):
             raise UserError(f"{source}: holding: {model.holding!r} is not an object of the scene")
         for var, ent in model.bindings.items():
             if ent is not None and ent not in entities:
@@ -157,5 +159,6 @@ def _check_relation(source: str, i: int, predicate: str, subject: Entity, obj: E
     if subject.id == obj.id:
         raise UserError(f"{source}: relations[{i}]: {subject.id!r} cannot be {predicate} itself")
     if relation_for(obj.type) != predicate:
-        raise UserError(f"{source}: relations[{i}]: a {obj.type.value} takes {relation_for(obj.type)!r}, "
-                        f"not {predicate!r}")
+        raise UserError(
+            f"{source}: relations[{i}]: a {obj.type.value} takes {relation_for(obj.type)!r}, not {predicate!r}"
+        )

@@ -7,6 +7,8 @@ and `validate_scene` check a JSON-like value and return the model or the first e
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Annotated, Any
 from typing import Literal as L
 
@@ -195,9 +197,14 @@ class DecisionModel(_Strict):
 
 
 MODELS: dict[str, type[BaseModel]] = {
-    "plan": PlanModel, "scene": SceneModel, "compiled": CompiledModel, "decision": DecisionModel,
+    "plan": PlanModel,
+    "scene": SceneModel,
+    "compiled": CompiledModel,
+    "decision": DecisionModel,
 }
-_IDS = {"plan": PLAN_FORMAT, "scene": SCENE_FORMAT, "compiled": COMPILED_FORMAT, "decision": DECISION_FORMAT}
+_IDS: Mapping[str, str] = MappingProxyType(
+    {"plan": PLAN_FORMAT, "scene": SCENE_FORMAT, "compiled": COMPILED_FORMAT, "decision": DECISION_FORMAT}
+)
 
 
 def json_schema(name: str) -> dict[str, Any]:
@@ -219,7 +226,7 @@ def _tighten(node: Any) -> Any:
     out = {k: _tighten(v) for k, v in node.items()}
     patterns = out.get("patternProperties")
     if isinstance(patterns, dict) and len(patterns) == 1:
-        (pattern, value), = patterns.items()
+        ((pattern, value),) = patterns.items()
         del out["patternProperties"]
         out["propertyNames"] = {**out.get("propertyNames", {}), "pattern": pattern}
         out["additionalProperties"] = value
@@ -249,8 +256,20 @@ def first_error(exc: ValidationError) -> str:
     return f"{path or '<document>'}: {message}{detail}"
 
 
-_UNION_TAGS = frozenset({"bool", "int", "str", "float", "none", "constrained-str", "function-after[_deps_unique()]",
-                         "list[constrained-str]", "executable", "infeasible"})
+_UNION_TAGS = frozenset(
+    {
+        "bool",
+        "int",
+        "str",
+        "float",
+        "none",
+        "constrained-str",
+        "function-after[_deps_unique()]",
+        "list[constrained-str]",
+        "executable",
+        "infeasible",
+    }
+)
 
 
 def validate(name: str, data: Any) -> BaseModel:

@@ -52,10 +52,14 @@ class World:
     def from_scene(cls, scene: SceneState, var_types: Mapping[str, EntityType]) -> World:
         """The initial world of a scene; bound variables are substituted before simulation."""
         types = {eid: e.type for eid, e in scene.entities.items()}
-        opened = {eid: _truth(e.state.get("open")) for eid, e in scene.entities.items()
-                  if has_trait(e.type, Trait.OPENABLE)}
-        presses = {eid: _count(e.state.get("presses")) for eid, e in scene.entities.items()
-                   if has_trait(e.type, Trait.PRESSABLE)}
+        opened = {
+            eid: _truth(e.state.get("open")) for eid, e in scene.entities.items() if has_trait(e.type, Trait.OPENABLE)
+        }
+        presses = {
+            eid: _count(e.state.get("presses"))
+            for eid, e in scene.entities.items()
+            if has_trait(e.type, Trait.PRESSABLE)
+        }
         location: dict[str, Location] = {eid: None for eid, t in types.items() if t is EntityType.OBJECT}
         for rel in scene.relations:
             location[rel.subject] = (rel.predicate, rel.object)
@@ -63,8 +67,16 @@ class World:
         return cls(types, dict(var_types), opened, presses, location, visible, scene.holding)
 
     def copy(self) -> World:
-        return World(self.types, self.var_types, dict(self.opened), dict(self.presses), dict(self.location),
-                     dict(self.visible), self.holding, dict(self.provenance))
+        return World(
+            self.types,
+            self.var_types,
+            dict(self.opened),
+            dict(self.presses),
+            dict(self.location),
+            dict(self.visible),
+            self.holding,
+            dict(self.provenance),
+        )
 
     # -- evaluation -------------------------------------------------------------------------------------------
 
@@ -78,7 +90,7 @@ class World:
             return self.holding is None
         if pred == "holding":
             return self._holding(args[0])
-        if any(a.startswith("?") for a in args[:1 if pred == "count" else 2]):
+        if any(a.startswith("?") for a in args[: 1 if pred == "count" else 2]):
             return None
         match pred:
             case "open":
