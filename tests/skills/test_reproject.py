@@ -115,3 +115,33 @@ def test_applying_a_reprojection_that_changed_a_started_node_is_refused(hidden: 
     ]
     with pytest.raises(HistoryInvarianceError):
         graph.replace_suffix(tampered)
+
+
+def test_the_find_the_cube_example_end_to_end() -> None:
+    import json
+
+    from .conftest import EXAMPLES
+
+    doc = json.loads((EXAMPLES / "find_the_cube.json").read_text())
+    scene_json = json.loads((EXAMPLES / "find_the_cube.scene.json").read_text())
+    graph = compile_plan(doc, SceneState.from_json(scene_json)).to_graph()
+    for nid in ("n1.open", "n1.observe", "n2"):
+        graph.mark_running(nid)
+        graph.mark_done(nid)
+    # the observation found the cube in the (now open) top drawer and the search bound the variable to it
+    graph.bind("target_drawer", "top_drawer")
+    scene_json["entities"]["top_drawer"]["state"]["open"] = True
+    scene_json["entities"]["red_cube"]["state"]["visible"] = True
+    scene_json["relations"] = [{"predicate": "in", "subject": "red_cube", "object": "top_drawer"}]
+    result = reproject(graph, SceneState.from_json(scene_json))
+    assert isinstance(result, CompiledPlan)
+    assert [r.kind.value for r in result.repairs] == ["drop_noop"]  # n3 would open the open top drawer
+    assert [n.prompt for n in result.nodes if n.kind == "motor"] == [
+        "open the top drawer",
+        "pick up the red cube",
+        "place the red cube on the plate",
+        "close the top drawer",
+    ]
+    assert result.node("n4.pick").deps == ("n2",)
+    graph.replace_suffix(result.to_nodes(), result.to_variables())
+    assert graph.next_ready().id == "n4.pick"
