@@ -205,7 +205,7 @@ def release_point(w: World, obj: str, target: str) -> np.ndarray:
         return np.array([xy[0], xy[1], base[2] + 0.01 + hover])
     kind = next(c.kind for c in w.scene.containers if c.id == target)
     c = w.body_pos(target)
-    for dx, dy in ((0.0, 0.0), (-0.03, -0.03), (0.03, 0.03), (-0.03, 0.03), (0.03, -0.03)):
+    for dx, dy in S.CONTAINER_GRID:
         xy = c[:2] + np.array([dx, dy])
         if all(np.linalg.norm(xy - o) > 0.035 for o in others):
             break

@@ -105,3 +105,24 @@ def test_home_pose_points_the_tool_straight_down_at_transit_height() -> None:
 def test_invalid_scene_specs_are_rejected_by_name(spec: SceneSpec, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         S.build_scene(spec)
+
+
+@pytest.mark.parametrize(
+    ("pos", "where"),
+    [((0.40, -0.36, 0.05), "bin"), ((0.40, -0.12, 0.04), "bowl"), ((0.40, 0.11, 0.035), "plate"),
+     ((0.60, 0.0, 0.02), "table"), ((0.9, 0.5, -0.7), "floor"), ((0.43, 0.49, 0.15), "middle_drawer")],
+)  # fmt: skip
+def test_locations_come_from_geometry(pos: tuple[float, float, float], where: str) -> None:
+    spec = SceneSpec(
+        objects=(ObjectSpec("red_cube", "red", "cube", xy=OBJECT_SLOTS["o0"]),),
+        containers=tuple(ContainerSpec(k, k, CONTAINER_SLOTS[s]) for k, s in zip(("plate", "bowl", "bin"),
+                         ("c0", "c1", "c2"), strict=True)),
+    )  # fmt: skip
+    env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
+    env.reset(seed=0)
+    model, data = env.physics
+    adr = model.joint("red_cube_free").qposadr[0]
+    data.qpos[adr : adr + 3] = pos  # test only: put the object there and read its location
+    data.qvel[model.joint("red_cube_free").dofadr[0] :][:6] = 0
+    env.step(env.last_command)
+    assert env.symbolic_state().location["red_cube"] == where

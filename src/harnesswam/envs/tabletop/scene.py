@@ -314,7 +314,7 @@ def container_inner_half(kind: str) -> float:
     return {"plate": PLATE_RADIUS, "bowl": BOWL_RADIUS - 0.006, "bin": BIN_HALF - BIN_WALL}[kind]
 
 
-_GRID = ((0.0, 0.0), (-0.03, -0.03), (0.03, 0.03), (-0.03, 0.03), (0.03, -0.03))
+CONTAINER_GRID = ((0.0, 0.0), (-0.03, -0.03), (0.03, 0.03), (-0.03, 0.03), (0.03, -0.03))  # object spots in a container
 
 
 def _objects(spec: SceneSpec) -> list[str]:
@@ -338,9 +338,9 @@ def _inside_pos(where: str, k: int, containers: Mapping[str, ContainerSpec], spe
         ox, oy, oz = drawer_origin(where, DRAWER_TRAVEL * float(spec.drawer_opening.get(where, 0.0)))
         return (ox, oy + DRAWER_SLOT_Y[k], oz + 0.01 + OBJECT_HALF + 0.0005)
     c = containers[where]
-    if k >= len(_GRID):
-        raise ValueError(f"scene: more than {len(_GRID)} objects start in {where!r}")
-    dx, dy = _GRID[k]
+    if k >= len(CONTAINER_GRID):
+        raise ValueError(f"scene: more than {len(CONTAINER_GRID)} objects start in {where!r}")
+    dx, dy = CONTAINER_GRID[k]
     return (c.xy[0] + dx, c.xy[1] + dy, container_floor_z(c.kind) + OBJECT_HALF + 0.0005)
 
 
