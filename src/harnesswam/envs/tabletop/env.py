@@ -82,7 +82,6 @@ class TabletopEnv:
         self._render_config = render_config or RenderConfig(width=image_size, height=image_size)
         self._mj = import_mujoco(render)
         self._renderer: DualCameraRenderer | None = None
-        self._renderer_xml: str | None = None
         self._instance: TaskInstance | None = None
         self._blank = np.zeros((self._render_config.height, self._render_config.width, 3), dtype=np.uint8)
         self._blank.flags.writeable = False
@@ -108,7 +107,7 @@ class TabletopEnv:
         self._step, self._presses, self._button_down, self._grip_u = 0, 0, False, 1.0
         self._u_cmd = 1.0
         self._status = [False] * len(inst.stages)
-        self._make_renderer(built.xml, model)
+        self._make_renderer(model)
         self._update_stages()
         return self.observe()
 
@@ -122,13 +121,13 @@ class TabletopEnv:
         self._grasp_geom |= {model.geom(f"{d}_handle").id: d for d in DRAWERS}
         self._weld = {t: model.equality(f"grasp_{t}").id for t in [*objects, *DRAWERS]}
 
-    def _make_renderer(self, xml: str, model: Any) -> None:
+    def _make_renderer(self, model: Any) -> None:
         if not self._render:
             return
         if self._renderer is not None:
             self._renderer.close()
+        self._renderer = None
         self._renderer = DualCameraRenderer(model, self._render_config)
-        self._renderer_xml = xml
 
     def close(self) -> None:
         """Release the renderer's GL context."""
