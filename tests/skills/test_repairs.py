@@ -154,3 +154,18 @@ def test_every_repair_kind_has_an_example() -> None:
         R.DROP_NOOP,
     }
     assert tested == set(RepairKind)
+
+
+def test_insert_pick_of_a_searched_variable(scene: SceneState) -> None:
+    doc = plan(
+        node("n1", "search", args={"variable": "?x"}, kind="cognitive"),
+        node("n2", "place", deps=("n1",), args={"object": "?x", "target": "plate"}),
+        variables=({"name": "x", "type": "object"},),
+    )
+    result = _compiled(doc, scene)
+    assert [(n.id, n.op, n.args.get("object"), n.prompt) for n in result.nodes] == [
+        ("n1", "search", None, None),
+        ("n2.pick", "pick", "?x", None),
+        ("n2", "place", "?x", None),
+    ]
+    assert _kinds(result) == [R.INSERT_PICK]

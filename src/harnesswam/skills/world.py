@@ -12,7 +12,7 @@ Effect semantics (single arm, functional locations):
 - ``free_gripper()`` / ``not holding(x)``: the gripper is empty; where the released object went is unknown.
 - ``open(d)`` / ``closed(d)`` / ``not ...``: the articulation state; ``count(b, +k)`` adds k presses.
 - An effect on an *unbound* variable ``?v`` makes every fact it could touch unknown (every entity of the
-  variable's type), except ``holding(?v)``, which records that the gripper holds ``?v``.
+  variable's type); ``holding(?v)`` also records that the gripper holds ``?v``.
 
 Every fact remembers the node that last set it (`provenance`), which the compiler uses to add dependency edges.
 """
@@ -201,7 +201,9 @@ class World:
             case "holding", False:
                 if self.holding is not None and self.holding != a[0]:
                     self._release(node)
-                self.location[a[0]] = None
+                for x in self._candidates(a[0], self.location):  # ?v could be any object of its type
+                    self.location[x] = None
+                    self.provenance[("loc", x)] = node
                 self._set_holding(a[0], node)
             case "holding", True:
                 if self.holding == a[0] or (self.holding or "").startswith("?") or a[0].startswith("?"):
