@@ -90,15 +90,21 @@ def test_frames_are_uint8_of_the_configured_size_with_fast_settings(drawer_env: 
     assert obs.agent_rgb.std() > 10 and obs.wrist_rgb.std() > 10  # real images, not blank
 
 
-def test_object_in_closed_drawer_is_invisible_until_the_robot_opens_it(drawer_env: TabletopEnv) -> None:
-    drawer_env.reset(seed=1)
-    assert drawer_env.symbolic_state().location["blue_cylinder"] == "middle_drawer"
-    assert _pixels(drawer_env, "blue_cylinder") == 0
-    assert _colour_pixels(drawer_env.observe().agent_rgb, "blue") == 0
-    _run(drawer_env, ScriptedExecutor(drawer_env, failures=FailureConfig.off()), "open the middle drawer")
-    assert drawer_env.symbolic_state().location["blue_cylinder"] == "middle_drawer"
-    assert _pixels(drawer_env, "blue_cylinder") > 20
-    assert _colour_pixels(drawer_env.observe().agent_rgb, "blue") > 10
+@pytest.mark.parametrize("drawer", ["top_drawer", "middle_drawer", "bottom_drawer"])
+def test_object_in_closed_drawer_is_invisible_until_the_robot_opens_it(drawer: str) -> None:
+    env = TabletopEnv(SceneTask(scene_fn=lambda r: standard_scene(r, drawer)), render=True, image_size=128)
+    try:
+        env.reset(seed=1)
+        assert env.symbolic_state().location["blue_cylinder"] == drawer
+        assert _pixels(env, "blue_cylinder") == 0
+        assert _colour_pixels(env.observe().agent_rgb, "blue") == 0
+        _run(env, ScriptedExecutor(env, failures=FailureConfig.off()), f"open the {drawer.replace('_', ' ')}")
+        _run(env, ScriptedExecutor(env, failures=FailureConfig.off()), "go to the home pose")
+        assert env.symbolic_state().location["blue_cylinder"] == drawer
+        assert _pixels(env, "blue_cylinder") >= 8  # at 128 px; the top drawer is the farthest from the camera
+        assert _colour_pixels(env.observe().agent_rgb, "blue") >= 4
+    finally:
+        env.close()
 
 
 def test_object_in_the_bin_is_invisible_from_the_agent_view_until_taken_out(drawer_env: TabletopEnv) -> None:
