@@ -169,3 +169,19 @@ def test_insert_pick_of_a_searched_variable(scene: SceneState) -> None:
         ("n2", "place", "?x", None),
     ]
     assert _kinds(result) == [R.INSERT_PICK]
+
+
+def test_no_pick_is_inserted_just_to_release(scene_json: dict[str, Any]) -> None:
+    from harnesswam.skills.capabilities import CapabilityProfile
+    from harnesswam.skills.results import Infeasible, ViolationCode
+
+    profile = CapabilityProfile.from_json(
+        {
+            **CapabilityProfile.scripted_tabletop().to_json(),
+            "primitives": {"pick": {"prompt": "pick up the {object}"}, "release": {"prompt": "let go of the {object}"}},
+        }
+    )
+    result = compile_plan(
+        plan(node("n1", "release", args={"object": "blue_cylinder"})), SceneState.from_json(scene_json), profile
+    )
+    assert isinstance(result, Infeasible) and result.codes() == (ViolationCode.HOLDING_CONFLICT,)

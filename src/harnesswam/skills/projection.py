@@ -286,7 +286,7 @@ class _Sim:
         needs_held = any(x.predicate == "holding" and not x.negated and x.args == ("object",) for x in prim.pre)
         obj = args.get("object")
         if needs_held and obj and self.world.evaluate(Literal("holding", (obj,))) is False:
-            if self.world.holding is None and self.profile.supports("pick") and w.op != "pick":
+            if self.world.holding is None and self.profile.supports("pick") and w.op not in ("pick", "release"):
                 self._insert_open_for(w, obj)
                 if "target" in args:
                     self._insert_open_for(w, args["target"])
