@@ -5,7 +5,6 @@ from __future__ import annotations
 import copy
 import json
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -34,10 +33,3 @@ def node(nid: str, op: str, deps: tuple[str, ...] = (), kind: str = "motor", **e
 def plan(*nodes: dict[str, Any], variables: tuple[dict[str, Any], ...] = ()) -> dict[str, Any]:
     """A raw plan document of the given nodes."""
     return {"format": "harnesswam.plan/v1", "instruction": "test", "variables": list(variables), "nodes": list(nodes)}
-
-
-@pytest.fixture
-def mk() -> Any:
-    """The builders as a namespace: mk.node(...), mk.plan(...)."""
-
-    return SimpleNamespace(node=node, plan=plan)
