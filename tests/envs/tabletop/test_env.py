@@ -114,8 +114,13 @@ def test_drive_to_stops_at_max_steps() -> None:
 
 
 def test_stage_values_are_updated_every_step_and_reported_as_the_stages_judge() -> None:
-    task = SceneTask(stages_fn=lambda: (LocationStage("green_cube", "bin"), LocationStage("red_cube", "plate"),
-                                        AtNowStage("green_cube", "bin")))
+    task = SceneTask(
+        stages_fn=lambda: (
+            LocationStage("green_cube", "bin"),
+            LocationStage("red_cube", "plate"),
+            AtNowStage("green_cube", "bin"),
+        )
+    )
     env = TabletopEnv(task, render=False)
     env.reset(seed=0)
     assert env.subtask_status() == (True, False, True)  # updated at reset already
@@ -155,3 +160,34 @@ def test_gymnasium_ids_are_registered_for_every_task() -> None:
     env.close()
     with pytest.raises(UserError):
         gym_id("libero/foo-v0")
+
+
+def _task_rollout(task_id: str, seed: int, steps: int = 20) -> list:
+    """Reset a fresh rendering env of `task_id` on `seed`; step the same random actions every time."""
+    env = TabletopEnv(task_id, render=True, image_size=64)
+    try:
+        obs = [env.reset(seed)]
+        rng = np.random.default_rng(99)
+        for _ in range(steps):
+            obs.append(env.step(np.append(np.array(S.HOME_Q) + rng.normal(0, 0.3, 7), rng.uniform())))
+        return obs
+    finally:
+        env.close()
+
+
+def _same(x, y) -> bool:
+    return (
+        np.array_equal(x.agent_rgb, y.agent_rgb)
+        and np.array_equal(x.wrist_rgb, y.wrist_rgb)
+        and np.array_equal(x.q, y.q)
+        and x.u == y.u
+    )
+
+
+@pytest.mark.parametrize("task_id", sorted(pytest.importorskip("harnesswam.envs.tabletop.tasks").TASKS))
+def test_every_task_renders_identically_from_the_same_seed_and_differently_from_another(task_id: str) -> None:
+    a, b, c = _task_rollout(task_id, 5), _task_rollout(task_id, 5), _task_rollout(task_id, 6)
+    assert a[0].agent_rgb.any() and a[0].wrist_rgb.any(), "rendered frames, not blanks"
+    for t, (x, y) in enumerate(zip(a, b, strict=True)):
+        assert _same(x, y), f"{task_id}: two envs on seed 5 differ at step {t}"
+    assert not np.array_equal(a[0].agent_rgb, c[0].agent_rgb), f"{task_id}: seeds 5 and 6 render the same scene"
