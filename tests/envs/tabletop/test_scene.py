@@ -45,15 +45,16 @@ def _variants() -> dict[str, SceneSpec]:
     return out
 
 
-def _registered_scenes() -> dict[str, SceneSpec]:
+def _registered_task_ids() -> list[str]:
     try:
         tasks = importlib.import_module("harnesswam.envs.tabletop.tasks")
     except ModuleNotFoundError:
-        return {}
-    return {tid: t.sample(np.random.default_rng(0)).scene for tid, t in tasks.TASKS.items()}
+        return []
+    return sorted(tasks.TASKS)
 
 
-SCENES = _variants() | _registered_scenes()
+SCENES = _variants()
+TASK_SEEDS = (0, 1, 2)
 
 
 def _no_warnings(env: TabletopEnv) -> list[int]:
@@ -74,13 +75,37 @@ def test_scene_compiles_and_steps_one_second_under_random_actions(name: str) -> 
     assert np.all(np.isfinite(env.physics.data.qpos))
 
 
+def _one_second_of_random_actions(env: TabletopEnv, rng: np.random.Generator) -> None:
+    lo, hi = np.append(S.JOINT_LIMITS, [[0, 1]], axis=0).T
+    for _ in range(20):  # 20 control steps x 50 ms = 1 s
+        env.step(rng.uniform(lo, hi))
+
+
+@pytest.mark.parametrize("seed", TASK_SEEDS)
+@pytest.mark.parametrize("task_id", _registered_task_ids())
+def test_every_task_steps_one_second_without_warnings_on_several_seeds(task_id: str, seed: int) -> None:
+    env = TabletopEnv(task_id, render=False)
+    env.reset(seed)
+    t0 = env.physics.data.time
+    _one_second_of_random_actions(env, np.random.default_rng(100 + seed))
+    assert env.physics.data.time - t0 == pytest.approx(1.0, abs=1e-9)
+    assert not any(_no_warnings(env)), f"{task_id} seed {seed}: MuJoCo warnings {_no_warnings(env)}"
+    assert np.all(np.isfinite(env.physics.data.qpos))
+
+
 def test_objects_start_where_the_spec_says() -> None:
     spec = _variants()["crowded"]
     env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
     env.reset(seed=0)
     loc = env.symbolic_state().location
-    assert loc == {"red_cube": "bowl", "green_cube": "bowl", "blue_cube": "plate", "yellow_cube": "bin",
-                   "purple_cylinder": "bottom_drawer", "orange_cylinder": "bottom_drawer"}
+    assert loc == {
+        "red_cube": "bowl",
+        "green_cube": "bowl",
+        "blue_cube": "plate",
+        "yellow_cube": "bin",
+        "purple_cylinder": "bottom_drawer",
+        "orange_cylinder": "bottom_drawer",
+    }
     assert env.symbolic_state().drawer_opening["middle_drawer"] == pytest.approx(0.5, abs=0.01)
     assert env.symbolic_state().holding is None and env.symbolic_state().gripper_opening == pytest.approx(1.0, abs=0.02)
 
