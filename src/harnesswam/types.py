@@ -18,11 +18,12 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from harnesswam.errors import UserError
+
+if TYPE_CHECKING:  # arrays are numpy, but importing this module must not load it (the pure core uses it)
+    import numpy as np
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,22 @@ class PrimitiveCapability:
         return re.compile("^" + "".join(parts) + "$")
 
 
+def _check_template(template: str, where: str) -> str:
+    """A prompt template: non-empty words with `{role}` placeholders, each role once, no stray braces."""
+    if not normalize_prompt(_PLACEHOLDER.sub("x", template)):
+        raise UserError(f"{where}: the prompt template is empty")
+    stray = _PLACEHOLDER.sub("", template)
+    if "{" in stray or "}" in stray:
+        raise UserError(
+            f"{where}: prompt template {template!r} has a brace that is not a placeholder; "
+            "write roles as {object}, lowercase letters, digits and underscores"
+        )
+    roles = _PLACEHOLDER.findall(template)
+    if len(set(roles)) != len(roles):
+        raise UserError(f"{where}: prompt template {template!r} names a role twice")
+    return template
+
+
 def _render_arg(role: str, value: str) -> str:
     return value if role == "relation" else display_name(value)
 
@@ -125,7 +141,9 @@ class CapabilityProfile:
         for op, spec in prims.items():
             if not isinstance(spec, dict) or set(spec) != {"prompt"} or not isinstance(spec["prompt"], str):
                 raise UserError(f"{source}: primitives.{op} must be an object with exactly one string key 'prompt'")
-            caps[op] = PrimitiveCapability(name=op, prompt=spec["prompt"])
+            caps[op] = PrimitiveCapability(
+                name=op, prompt=_check_template(spec["prompt"], f"{source}: primitives.{op}")
+            )
         return cls(name=name, description=str(data.get("description", "")), primitives=caps)
 
     @classmethod
@@ -136,6 +154,10 @@ class CapabilityProfile:
             data = json.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise UserError(f"capability profile not found: {p}") from None
+        except IsADirectoryError:
+            raise UserError(f"capability profile {p} is a directory, not a JSON file") from None
+        except OSError as exc:
+            raise UserError(f"capability profile {p} cannot be read: {exc.strerror or exc}") from None
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise UserError(f"{p}: not valid JSON ({exc})") from None
         return cls.from_json(data, source=str(p))
