@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from harnesswam.skills.compiler import compile_plan
 from harnesswam.eval.diagnostics import STAGES, aggregate, diagnose, normalize_plan, to_markdown
 from harnesswam.skills.scene import SceneState
 
@@ -89,9 +90,12 @@ def test_missing_edges_lower_dependencies_until_projection_adds_them(
     d = diagnose(plan, reference, scene)
     assert d.raw.dependencies == 0.0 and d.raw.executability == 0.0  # it compiles only with inserted edges
     assert d.projected.executability == 1.0
-    # the projection restores the 6 of 8 reference edges that preconditions imply; close(top_drawer) before the
-    # next pick and press before press are orderings no precondition needs, so it does not invent them
-    assert d.projected.dependencies == pytest.approx(6 / 8)
+    # the projection serializes the single arm's motor nodes in the simulated order, which here is the
+    # reference's order (precondition-aware, ties in plan order), so every reference edge is restored
+    assert d.projected.dependencies == 1.0
+    result = compile_plan(plan, scene)
+    serialized = [r for r in result.repairs if r.message.startswith("serialize single-arm motor order")]
+    assert {r.node for r in serialized} == {"r5", "r8"}  # the other edges are implied by preconditions
 
 
 def test_garbage_input_scores_zero(reference: dict[str, Any], scene: SceneState) -> None:

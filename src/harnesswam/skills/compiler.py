@@ -9,9 +9,10 @@ stage runs:
    ``normalize_operator``, ``resolve_alias``); unknown and ambiguous names are violations.
 3. *Typing and expansion*: kinds, argument roles, entity traits, variable declarations, conditions, membership
    in P_W; composites expand into primitives (repair ``expand_composite``).
-4. *Simulation* (`harnesswam.skills.projection`): the nodes run symbolically in the order the runtime will run
-   them (topological, ties in plan order), checking preconditions and the single-arm holding state, inserting
-   the safe repairs, and rendering each motor node's canonical WAM prompt.
+4. *Simulation* (`harnesswam.skills.projection`): the nodes run symbolically in a topological order that
+   prefers, in plan order, ready nodes whose preconditions hold, checking preconditions and the single-arm
+   holding state, inserting the safe repairs, adding the edges that make the simulated motor order binding (so
+   every topological order of the result is valid), and rendering each motor node's canonical WAM prompt.
 
 `compile_plan` never raises on plan input: a malformed document is `Infeasible` with an input code (the CLI
 turns those into exit code 2). Only a bad capability profile (a user's configuration) raises `UserError`.

@@ -1,13 +1,21 @@
 """Stage 4 of the projection: symbolic simulation in execution order, safe repairs and canonical prompts.
 
-Nodes run in the order the runtime runs them: repeatedly the first pending node (in plan order) whose
-dependencies are done. Each motor node first gets the repairs it admits (drop a no-op open/close; insert
-``open(d)`` before reaching into a closed drawer with a free gripper; insert ``pick(x)`` before a step that needs
-x held while the gripper is free), then every precondition (the primitive's and the node's own) is evaluated:
+Order: repeatedly, among the pending nodes whose dependencies are done, the first (in plan order) whose
+preconditions hold in the simulated world (or whose effect already holds, a no-op to drop); only when none does,
+the first ready node, whose repairs are then tried and whose violation is reported. Each motor node first gets
+the repairs it admits (drop a no-op open/close/pick; insert ``open(d)`` before reaching into a closed drawer with
+a free gripper, or before the pick that preceded placing into it; insert ``pick(x)`` before a step that needs x
+held while the gripper is free), then every precondition (the primitive's and the node's own) is evaluated:
 false is a violation and stops the simulation; unknown is recorded as an assumption; true relies on the node
 that last set the fact, and a missing edge from that node is added (``insert_dependency``). Then the effects
 apply; a declared effect that is false afterwards is an ``effect_conflict``. Cognitive nodes do not change the
 world (their effects are belief updates); their preconditions are checked like any other.
+
+The arm is single: motor nodes run one at a time, so the simulated order is made binding. Each motor node gets
+an edge from the previous motor node, and a cognitive node with preconditions sits between the motor nodes it
+was simulated between (edges from the previous motor node and to the next), each recorded as an
+``insert_dependency`` repair ("serialize single-arm motor order"). Hence every topological order of the compiled
+graph runs the motor nodes in the simulated order and is valid. The compiled nodes are listed in that order.
 """
 
 from __future__ import annotations
@@ -60,7 +68,8 @@ def project(
         sim.run()
     except _Stop:
         return Infeasible(tuple(sim.violations), model.instruction, profile.name)
-    nodes = tuple(_compiled(w) for w in sorted(sim.works.values(), key=lambda w: w.pos) if w.id not in sim.dropped)
+    kept = [w for w in sim.works.values() if w.id not in sim.dropped]
+    nodes = tuple(_compiled(w) for w in sorted(kept, key=lambda w: sim.topo[w.id]))
     variables = tuple({"name": v.name, "type": v.type, "description": v.description} for v in model.variables)
     return CompiledPlan(model.instruction, profile.name, variables, nodes, tuple(sim.repairs), tuple(sim.assumptions))
 
@@ -102,7 +111,9 @@ class _Sim:
         self.repairs, self.violations = list(repairs), []
         self.assumptions: list[Assumption] = []
         self.dropped: dict[str, list[str]] = {}
-        self.topo: dict[str, int] = {}
+        self.topo: dict[str, float] = {}  # simulated order (an inserted-before node gets a fraction below)
+        self.last_motor: Work | None = None  # the previous motor node in the simulated order
+        self.pinned: list[Work] = []  # cognitive nodes with preconditions simulated since last_motor
         self.binds_above: dict[str, frozenset[str]] = {}
         self.prompts: dict[tuple[str, tuple[tuple[str, str], ...]], str] = {}  # render cache of this compile
         self.slots: dict[tuple[int, int], int] = {}  # nodes inserted so far before each plan/expansion node
@@ -127,12 +138,38 @@ class _Sim:
         heap = [(w.pos, w.id) for w in self.works.values() if indeg[w.id] == 0]
         heapq.heapify(heap)
         while heap:
-            _, nid = heapq.heappop(heap)
+            nid = self._choose(heap)
             self.step(self.works[nid], allow_repairs=True)
             for m in dependents[nid]:
                 indeg[m] -= 1
                 if indeg[m] == 0:
                     heapq.heappush(heap, (self.works[m].pos, m))
+
+    def _choose(self, heap: list[tuple[tuple[int, int, int], str]]) -> str:
+        """Pop the first ready node (plan order) that can run as it stands; else the first ready node."""
+        if len(heap) == 1:
+            return heapq.heappop(heap)[1]
+        skipped = []
+        while heap:
+            item = heapq.heappop(heap)
+            if self._runnable(self.works[item[1]]):
+                break
+            skipped.append(item)
+        else:
+            item = skipped.pop(0)
+        for x in skipped:
+            heapq.heappush(heap, x)
+        return item[1]
+
+    def _runnable(self, w: Work) -> bool:
+        """Whether no precondition of w is known false now (a no-op to drop also counts)."""
+        pre = [x.substitute(self.subst) for x in w.pre] if w.pre else []
+        if w.kind == "motor":
+            args = {k: self.subst.get(v, v) for k, v in w.args.items()} if self.subst else w.args
+            if self._is_noop(w, args) is not None:
+                return True
+            pre += self._instantiate(w.op, args)[0]
+        return all(self.world.evaluate(x) is not False for x in pre)
 
     # -- one node -------------------------------------------------------------------------------------------------
 
@@ -147,6 +184,8 @@ class _Sim:
         above = self._binders_above(w) if self.uses_variables else frozenset()
         if w.kind == "cognitive":
             self._check(w, [x.substitute(self.subst) for x in w.pre])
+            if w.pre:
+                self._serialize(w, pin=True)
             return
         if self.uses_variables:
             self._check_variables(w, above)
@@ -157,6 +196,7 @@ class _Sim:
             self._insert_missing(w, args)
         pre, eff, term, rec = self._instantiate(w.op, args)
         self._check(w, [*pre, *(x.substitute(self.subst) for x in w.pre)] if w.pre else pre)
+        self._serialize(w, pin=False)
         for lit in eff:
             self.world.apply(lit, w.id)
         if w.eff:
@@ -164,6 +204,27 @@ class _Sim:
         w.prompt = self._prompt(w, args)
         w.term = w.term or term
         w.rec = w.rec or rec
+
+    def _serialize(self, w: Work, pin: bool) -> None:
+        """Make the simulated order binding: edges from the previous motor node (and pinned cognitive nodes)."""
+        sources = [self.last_motor] if self.last_motor is not None else []
+        if not pin:
+            sources += self.pinned
+        for src in sources:
+            if src.id not in w.deps and not self._is_ancestor(src.id, w):
+                w.deps.append(src.id)
+                self.repairs.append(
+                    Repair(
+                        R.INSERT_DEPENDENCY,
+                        w.id,
+                        f"serialize single-arm motor order: {w.id} runs after {src.id} as simulated; "
+                        f"added the edge {src.id} -> {w.id}",
+                    )
+                )
+        if pin:
+            self.pinned.append(w)
+        else:
+            self.last_motor, self.pinned = w, []
 
     def _binders_above(self, w: Work) -> frozenset[str]:
         above: set[str] = set(self.external_binds)
@@ -271,15 +332,25 @@ class _Sim:
     # -- repairs --------------------------------------------------------------------------------------------------
 
     def _noop(self, w: Work, args: Mapping[str, str]) -> bool:
-        if w.op not in ("open", "close") or w.eff or args["target"].startswith("?"):
-            return False
-        state = self.world.opened.get(args["target"])
-        if state is None or state != (w.op == "open"):
+        why = self._is_noop(w, args)
+        if why is None:
             return False
         self.dropped[w.id] = list(w.deps)
-        word = "open" if state else "closed"
-        self.repairs.append(Repair(R.DROP_NOOP, w.id, f"{w.op}({args['target']}) dropped: it is already {word}"))
+        self.repairs.append(Repair(R.DROP_NOOP, w.id, f"{w.op}({_show(args)}) dropped: {why}"))
         return True
+
+    def _is_noop(self, w: Work, args: Mapping[str, str]) -> str | None:
+        """Why w changes nothing (its effect already holds), or None."""
+        if w.eff:
+            return None
+        if w.op == "pick" and self.world.holding is not None and self.world.holding == args.get("object"):
+            return f"{args['object']} is already held"
+        if w.op not in ("open", "close") or args["target"].startswith("?"):
+            return None
+        state = self.world.opened.get(args["target"])
+        if state is None or state != (w.op == "open"):
+            return None
+        return f"{args['target']} is already {'open' if state else 'closed'}"
 
     def _insert_missing(self, w: Work, args: Mapping[str, str]) -> None:
         prim = ontology().primitives[w.op]
