@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from harnesswam.skills.compiler import compile_plan
 from harnesswam.eval.diagnostics import STAGES, aggregate, diagnose, normalize_plan, to_markdown
+from harnesswam.skills.compiler import compile_plan
 from harnesswam.skills.scene import SceneState
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "plans"

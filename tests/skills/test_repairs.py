@@ -185,3 +185,85 @@ def test_no_pick_is_inserted_just_to_release(scene_json: dict[str, Any]) -> None
         plan(node("n1", "release", args={"object": "blue_cylinder"})), SceneState.from_json(scene_json), profile
     )
     assert isinstance(result, Infeasible) and result.codes() == (ViolationCode.HOLDING_CONFLICT,)
+
+
+def test_insert_open_before_the_pick_when_placing_into_a_closed_drawer(scene: SceneState) -> None:
+    doc = plan(
+        node("n1", "pick", args={"object": "blue_cylinder"}),
+        node("n2", "place", deps=("n1",), args={"object": "blue_cylinder", "target": "middle_drawer"}),
+    )
+    result = _compiled(doc, scene)
+    assert _kinds(result) == [R.INSERT_OPEN]
+    assert [(n.id, n.prompt) for n in result.nodes] == [
+        ("n1.open", "open the middle drawer"),
+        ("n1", "pick up the blue cylinder"),
+        ("n2", "place the blue cylinder in the middle drawer"),
+    ]
+    assert result.node("n1").deps == ("n1.open",) and result.node("n1.open").origin == "repair:insert_open"
+    assert "the gripper is free only before n1" in result.repairs[0].message
+    again = _compiled(result.to_plan(), scene)
+    assert again.nodes == result.nodes and again.repairs == ()
+
+
+def test_no_open_is_inserted_before_a_pick_that_was_not_the_last_motor_step(scene_json: dict[str, Any]) -> None:
+    from harnesswam.skills.results import Infeasible, ViolationCode
+
+    scene_json["relations"] = [r for r in scene_json["relations"] if r["subject"] != "blue_cylinder"]
+    scene_json["holding"] = "blue_cylinder"  # picked before this plan: no pick of the plan to open before
+    doc = plan(node("n1", "place", args={"object": "blue_cylinder", "target": "middle_drawer"}))
+    result = compile_plan(doc, SceneState.from_json(scene_json))
+    assert isinstance(result, Infeasible) and result.codes() == (ViolationCode.PRECONDITION_VIOLATED,)
+
+
+def test_drop_noop_of_a_pick_of_the_object_already_held(scene: SceneState) -> None:
+    doc = plan(
+        node("n1", "pick", args={"object": "blue_cylinder"}),
+        node("n2", "pick", deps=("n1",), args={"object": "blue_cylinder"}),
+        node("n3", "place", deps=("n2",), args={"object": "blue_cylinder", "target": "bowl"}),
+    )
+    result = _compiled(doc, scene)
+    assert _kinds(result) == [R.DROP_NOOP]
+    assert result.repairs[0].node == "n2" and "blue_cylinder is already held" in result.repairs[0].message
+    assert [n.id for n in result.nodes] == ["n1", "n3"] and result.node("n3").deps == ("n1",)
+
+
+def test_retrieve_from_the_wrong_drawer_is_a_violated_precondition(scene: SceneState) -> None:
+    from harnesswam.skills.results import Infeasible, ViolationCode
+
+    doc = plan(node("n1", "retrieve", args={"object": "red_cube", "source": "middle_drawer", "target": "plate"}))
+    result = compile_plan(doc, scene)
+    assert isinstance(result, Infeasible)
+    assert [(v.code, v.node) for v in result.violations] == [(ViolationCode.PRECONDITION_VIOLATED, "n1.pick")]
+    assert result.violations[0].message == (
+        "pick(object=red_cube) needs in(red_cube, middle_drawer), but red_cube is in top_drawer"
+    )
+
+
+def test_retrieve_from_the_right_drawer_carries_the_location_precondition(scene: SceneState) -> None:
+    doc = plan(node("n1", "retrieve", args={"object": "red_cube", "source": "top_drawer", "target": "plate"}))
+    result = _compiled(doc, scene)
+    assert [n.op for n in result.nodes] == ["open", "pick", "place"]
+    assert result.node("n1.pick").pre == ("in(red_cube, top_drawer)",)
+
+
+def test_retrieve_of_an_object_of_unknown_location_is_an_assumption(scene_json: dict[str, Any]) -> None:
+    scene_json["relations"] = [r for r in scene_json["relations"] if r["subject"] != "red_cube"]
+    doc = plan(node("n1", "retrieve", args={"object": "red_cube", "source": "middle_drawer", "target": "plate"}))
+    result = _compiled(doc, SceneState.from_json(scene_json))
+    assert ("n1.pick", "in(red_cube, middle_drawer)") in [(a.node, a.condition) for a in result.assumptions]
+    assert not any(r.kind is R.INSERT_OPEN for r in result.repairs)
+
+
+def test_press_times_accepts_number_words(scene: SceneState) -> None:
+    for times, want in (("two", 2), ("Twenty", 20), ("3", 3), ("one", 1)):
+        result = _compiled(plan(node("n1", "press_times", args={"target": "button", "times": times})), scene)
+        assert [n.op for n in result.nodes] == ["press"] * want
+
+
+def test_press_times_rejects_other_counts_naming_the_value(scene: SceneState) -> None:
+    from harnesswam.skills.results import Infeasible, ViolationCode
+
+    for times in ("twenty-one", "zero", "0", "51", "2.5", "a few", "２"):
+        result = compile_plan(plan(node("n1", "press_times", args={"target": "button", "times": times})), scene)
+        assert isinstance(result, Infeasible) and result.codes() == (ViolationCode.TYPE_MISMATCH,), times
+        assert repr(times) in result.violations[0].message

@@ -22,6 +22,7 @@ class Step:
     op: str
     args: Mapping[str, str]
     kind: str = "motor"
+    pre: tuple[str, ...] = ()  # conditions (over entity ids / ?variables) the step adds to its preconditions
 
 
 @dataclass(frozen=True)
@@ -32,7 +33,7 @@ class Composite:
     description: str
     params: tuple[Param, ...]  # entity roles
     expand: Callable[[Mapping[str, str]], tuple[Step, ...]]
-    count_roles: tuple[str, ...] = ()  # roles whose value is a repetition count "1".."50"
+    count_roles: tuple[str, ...] = ()  # roles whose value is a repetition count 1..50 (digits or a number word)
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -47,7 +48,9 @@ def _transfer(a: Mapping[str, str]) -> tuple[Step, ...]:
 
 
 def _retrieve(a: Mapping[str, str]) -> tuple[Step, ...]:
-    return (Step("open", {"target": a["source"]}), *_transfer(a))
+    pick, place = _transfer(a)
+    where = f"in({a['object']}, {a['source']})"  # taking it out of the source presumes it is there
+    return (Step("open", {"target": a["source"]}), Step(pick.op, pick.args, pre=(where,)), place)
 
 
 def _put_away(a: Mapping[str, str]) -> tuple[Step, ...]:
@@ -95,9 +98,42 @@ def _composites() -> dict[str, Composite]:
 COMPOSITES: Mapping[str, Composite] = MappingProxyType(_composites())
 
 
+NUMBER_WORDS: Mapping[str, int] = MappingProxyType(
+    {
+        w: i + 1
+        for i, w in enumerate(
+            [
+                "one",
+                "two",
+                "three",
+                "four",
+                "five",
+                "six",
+                "seven",
+                "eight",
+                "nine",
+                "ten",
+                "eleven",
+                "twelve",
+                "thirteen",
+                "fourteen",
+                "fifteen",
+                "sixteen",
+                "seventeen",
+                "eighteen",
+                "nineteen",
+                "twenty",
+            ]
+        )
+    }
+)
+
+
 def parse_times(value: str) -> int | None:
-    """A repetition count in 1..MAX_TIMES written as decimal digits, or None."""
-    text = value.strip()
+    """A repetition count in 1..MAX_TIMES written as decimal digits or an English word one..twenty, or None."""
+    text = value.strip().lower()
+    if text in NUMBER_WORDS:
+        return NUMBER_WORDS[text]
     if not text.isascii() or not text.isdigit() or len(text) > 3:
         return None
     n = int(text)

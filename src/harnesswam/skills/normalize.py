@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from harnesswam.skills.capabilities import CapabilityProfile
-from harnesswam.skills.composites import COMPOSITES, Composite, parse_times
+from harnesswam.skills.composites import COMPOSITES, MAX_TIMES, Composite, parse_times
 from harnesswam.skills.conditions import ConditionError, Literal, parse_condition
 from harnesswam.skills.lexicon import Resolution, normalize_operator, resolve_entity
 from harnesswam.skills.ontology import CognitiveOp, EntityType, Param, Primitive, has_trait, ontology, relation_for
@@ -142,9 +142,15 @@ def _args(ctx: _Ctx, n: PlanNodeModel, op: str, spec: Primitive | CognitiveOp | 
         if role == "relation" and op in _RELATION_OPS:
             relation = value
         elif isinstance(spec, Composite) and role in spec.count_roles:
-            if parse_times(value) is None:
-                ctx.violate(V.TYPE_MISMATCH, n.id, f"{op}: {role} must be a whole number 1..50, got {value!r}")
-            out[role] = value.strip()
+            times = parse_times(value)
+            if times is None:
+                ctx.violate(
+                    V.TYPE_MISMATCH,
+                    n.id,
+                    f"{op}: {role} must be a whole number 1..{MAX_TIMES} (digits, or a word one..twenty), "
+                    f"got {value!r}",
+                )
+            out[role] = str(times)
         elif spec.param(role) is None:
             ctx.violate(V.UNEXPECTED_ARGUMENT, n.id, f"{op} has no argument {role!r}; its roles are {list(spec.roles)}")
         else:
@@ -238,6 +244,7 @@ def _expand(ctx: _Ctx, base: Work, spec: Composite, i: int) -> list[Work]:
     out: list[Work] = []
     for j, step in enumerate(steps):
         nid = unique_id(f"{base.id}.{step.op}", ctx.ids)
+        pre = (base.pre if j == 0 else ()) + tuple(parse_condition(c) for c in step.pre)
         deps = list(base.deps) if j == 0 else [out[-1].id]
         last = j == len(steps) - 1
         out.append(
@@ -247,7 +254,7 @@ def _expand(ctx: _Ctx, base: Work, spec: Composite, i: int) -> list[Work]:
                 step.kind,
                 dict(step.args),
                 deps,
-                base.pre if j == 0 else (),
+                pre,
                 base.eff if last else (),
                 base.term if last else "",
                 base.rec,

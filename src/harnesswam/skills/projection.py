@@ -44,6 +44,7 @@ from harnesswam.skills.world import World
 
 V, R = ViolationCode, RepairKind
 _HOLDING_PREDICATES = frozenset({"holding", "free_gripper"})
+_FIXED_PREDICATES = frozenset({"in", "on", "at", "count"})  # facts no repair of the compiler makes true
 
 
 class _Stop(Exception):
@@ -192,6 +193,8 @@ class _Sim:
         args = {k: self.subst.get(v, v) for k, v in w.args.items()} if self.subst else w.args
         if allow_repairs and self._noop(w, args):
             return
+        if allow_repairs and w.pre:
+            self._check_placements(w)
         if allow_repairs:
             self._insert_missing(w, args)
         pre, eff, term, rec = self._instantiate(w.op, args)
@@ -288,6 +291,12 @@ class _Sim:
             self.violations.extend(failed)
             raise _Stop
 
+    def _check_placements(self, w: Work) -> None:
+        """Declared in/on/at/count preconditions known false fail before any repair (no repair moves objects)."""
+        pre = [x.substitute(self.subst) for x in w.pre if not x.negated and x.predicate in _FIXED_PREDICATES]
+        if any(self.world.evaluate(x) is False for x in pre):
+            self._check(w, pre)
+
     def _depend(self, w: Work, lit: Literal) -> None:
         for key in self.world.keys(lit):
             src = self.world.provenance.get(key)
@@ -367,6 +376,42 @@ class _Sim:
         for x in prim.pre:
             if x.predicate == "accessible" and not x.negated and self.world.holding is None:
                 self._insert_open_for(w, args[x.args[0]])
+            elif x.predicate == "accessible" and not x.negated and needs_held:
+                self._open_before_pick(w, args[x.args[0]])
+
+    def _open_before_pick(self, w: Work, entity: str) -> None:
+        """w reaches into the closed drawer d with the gripper full: open d before the pick just before w."""
+        pick, drawer = self.last_motor, self.world.blocking_drawer(entity)
+        if drawer is None or pick is None or self.pinned or not self.profile.supports("open"):
+            return
+        if pick.op != "pick" or pick.pos[2] != 0 or self.world.holding != pick.args.get("object"):
+            return  # only right after a plan's own pick: then nothing ran between, the hand was free before it
+        slot = self.slots[pick.pos[:2]] = self.slots.get(pick.pos[:2], 0) + 1
+        new = Work(
+            unique_id(f"{pick.id}.open", self.ids),
+            "open",
+            "motor",
+            {"target": drawer},
+            list(pick.deps),
+            required=pick.required,
+            origin=f"repair:{R.INSERT_OPEN.value}",
+            pos=(pick.pos[0], pick.pos[1], -100 + slot),
+        )
+        self.works[new.id] = new
+        _, eff, new.term, new.rec = self._instantiate("open", new.args)
+        for lit in eff:
+            self.world.apply(lit, new.id)  # the drawer was closed and the hand free when the pick began
+        new.prompt = self._prompt(new, new.args)
+        self.topo[new.id] = self.topo[pick.id] - 0.5
+        pick.deps.append(new.id)
+        self.repairs.append(
+            Repair(
+                R.INSERT_OPEN,
+                new.id,
+                f"inserted open(target={drawer}) before {pick.id}: {w.id} puts {pick.args['object']} into the "
+                f"closed {drawer}, and the gripper is free only before {pick.id}",
+            )
+        )
 
     def _insert_open_for(self, w: Work, entity: str) -> None:
         drawer = self.world.blocking_drawer(entity)
