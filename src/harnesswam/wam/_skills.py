@@ -26,6 +26,7 @@ CLOSED_U = 0.0
 FULL_OPEN_FRACTION = 0.93  # open() pulls a drawer to this fraction of its travel
 PARTIAL_OPEN_FRACTION = 0.40  # ... and to this one when a partial opening is injected
 MISSED_GRASP_LIFT = 0.07  # m: an injected missed grasp closes the fingers this far above the object centre
+HOME_SETTLE_STEPS = 6  # control steps go_home holds at the home pose before it is judged
 PRESS_OVERTRAVEL = 0.008  # m: the finger tips aim this far below the cap's end of travel (the servo lags)
 
 
@@ -183,8 +184,9 @@ def press() -> list[Seg]:
 
 
 def go_home() -> list[Seg]:
-    """Up to transit height, then joint-space to the home pose."""
-    return [lift(), Seg(SegKind.JOINTS, _const(S.HOME_Q), steps=4, tag="home")]
+    """Up to transit height, joint-space to the home pose, then let the servos settle there (success is judged on
+    the measured joints, which lag the command)."""
+    return [lift(), Seg(SegKind.JOINTS, _const(S.HOME_Q), steps=4, tag="home"), wait(HOME_SETTLE_STEPS)]
 
 
 # ----- geometry -----------------------------------------------------------------------------------------------

@@ -88,6 +88,7 @@ class SkillStatus:
     phase: str  # one of PHASES
     failure: str | None  # one of FAILURE_KINDS when phase == "failed"
     steps: int  # actions emitted for this skill so far
+    injected: bool = False  # True when the failure was injected by FailureConfig; False for spontaneous ones
 
 
 class _EnvWorld:
@@ -130,7 +131,7 @@ class ScriptedExecutor:
         self._world = _EnvWorld(env, self)
         self._ik: ArmIK | None = None
         self._ik_model: Any = None
-        self._phase, self._failure, self._steps = "idle", None, 0
+        self._phase, self._failure, self._steps, self._was_injected = "idle", None, 0, False
         self._script: list[K.Seg] = []
         self._chunk_start = 0
         self.prompt: str | None = None
@@ -145,7 +146,7 @@ class ScriptedExecutor:
     def reset(self, prompt: str) -> None:
         """Start the skill named by `prompt` (a canonical prompt of the profile), or hold if it is not one."""
         self.prompt = prompt
-        self._steps, self._failure, self._script, self._seg_i = 0, None, [], 0
+        self._steps, self._failure, self._script, self._seg_i, self._was_injected = 0, None, [], 0, False
         self._seg_k, self._seg_n, self._end_step, self._stall_left, self._stall_at = 0, 0, None, None, None
         self._sync()
         ids = (*self._env.instance.scene.entity_ids(), "table")
@@ -180,7 +181,7 @@ class ScriptedExecutor:
     def status(self) -> SkillStatus:
         """Oracle phase, failure kind and step count of the current skill."""
         self._finish_if_due()
-        return SkillStatus(phase=self._phase, failure=self._failure, steps=self._steps)
+        return SkillStatus(phase=self._phase, failure=self._failure, steps=self._steps, injected=self._was_injected)
 
     # ----- script execution ----------------------------------------------------------------------------------
     def _sync(self) -> None:
@@ -254,12 +255,13 @@ class ScriptedExecutor:
         if self._phase != "running" or self._end_step is None or self._env.step_index < self._end_step:
             return
         if self._injected == "stall":  # the script never finished
-            self._phase, self._failure = "failed", "stall"
+            self._phase, self._failure, self._was_injected = "failed", "stall", True
             return
         if self._succeeded(self._op, self._args, self._env.symbolic_state()):
             self._phase, self._failure = "done", None
             return
-        self._phase = "failed"
+        self._phase, self._was_injected = "failed", self._injected is not None
+        # a spontaneous failure keeps the label of its physical effect, with injected=False
         self._failure = self._injected or ("precondition" if not self._precondition_ok else _DEFAULT_FAILURE[self._op])
 
     # ----- skills --------------------------------------------------------------------------------------------
