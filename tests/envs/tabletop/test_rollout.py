@@ -10,6 +10,7 @@ import pytest
 from harnesswam.envs.tabletop.rollout import (
     SkillSegment,
     StepRecord,
+    executor_seed,
     make_env_and_executor,
     motor_order,
     run_episode,
@@ -77,7 +78,21 @@ def test_failed_skills_are_labelled_and_a_dropped_object_is_picked_again() -> No
     ops = [(s.prompt.split()[0], s.outcome) for s in result.segments]
     assert ops[:4] == [("pick", "success"), ("place", "drop"), ("pick", "success"), ("place", "drop")]
     assert result.segments[2].prompt == result.segments[0].prompt, "the retry re-picks the dropped object"
+    assert [(s.op, s.injected) for s in result.segments[:4]] == [("pick", False), ("place", True)] * 2
     assert {o for _, o in ops} <= {"success", "drop", "budget"}
     assert not result.success
     ends_by_budget = result.segments[-1].outcome == "budget"
     assert ends_by_budget == (result.steps >= TASKS["tabletop/sequence-refill-v0"].step_budget)
+
+
+def test_episodes_of_different_tasks_on_one_seed_draw_independent_failures() -> None:
+    from harnesswam.wam.scripted import FailureConfig
+
+    def draws(task_id: str, seed: int) -> list[str | None]:
+        rng = np.random.default_rng(executor_seed(task_id, seed))
+        return [FailureConfig(missed_grasp=0.5).draw("pick", rng) for _ in range(32)]
+
+    ids = sorted(TASKS)
+    assert draws(ids[0], 0) == draws(ids[0], 0), "deterministic per (task, seed)"
+    assert len({tuple(draws(t, 0)) for t in ids}) == len(ids), "one seed must not repeat a draw sequence across tasks"
+    assert draws(ids[0], 0) != draws(ids[0], 1)

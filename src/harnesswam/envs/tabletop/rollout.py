@@ -11,6 +11,7 @@ first), so demonstrations with injected failures contain failure segments follow
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -41,6 +42,8 @@ class SkillSegment:
     start: int
     end: int
     outcome: str  # "success", the executor's failure kind, "timeout", "budget" or "unknown_prompt"
+    injected: bool = False  # the failure was injected by the executor's FailureConfig (not spontaneous)
+    op: str = ""  # the node's op (pick, place, open, close, press, go_home)
 
 
 @dataclass(frozen=True)
@@ -76,8 +79,14 @@ def skill_prompt(profile: CapabilityProfile, node: Mapping[str, Any]) -> str:
     return profile.render_prompt(node["op"], node["args"])
 
 
-def run_reference(env: Any, executor: Any, profile: CapabilityProfile | None = None, *,
-                  max_skill_steps: int = DEFAULT_SKILL_STEPS, retries: int = 0) -> Iterator[StepRecord | SkillSegment]:
+def run_reference(
+    env: Any,
+    executor: Any,
+    profile: CapabilityProfile | None = None,
+    *,
+    max_skill_steps: int = DEFAULT_SKILL_STEPS,
+    retries: int = 0,
+) -> Iterator[StepRecord | SkillSegment]:
     """Execute the current episode's reference plan (`env` already reset); yield every step and each finished
     skill segment in order. Stops early when the task's step budget is spent."""
     profile = profile or CapabilityProfile.scripted_tabletop()
@@ -104,7 +113,8 @@ def run_reference(env: Any, executor: Any, profile: CapabilityProfile | None = N
                     break
         else:
             outcome = _outcome(executor.status) or ("timeout" if obs.step - start >= max_skill_steps else "budget")
-        yield SkillSegment(node["id"], prompt, start, obs.step - 1, outcome)
+        injected = outcome not in ("success", "timeout", "budget") and bool(executor.status.injected)
+        yield SkillSegment(node["id"], prompt, start, obs.step - 1, outcome, injected, node["op"])
         segment += 1
         if outcome == "budget":
             return
@@ -129,29 +139,51 @@ def _outcome(status: Any) -> str | None:
             return None
 
 
-def run_episode(task_id: str, seed: int, *, failures: Any = None, render: bool = False, image_size: int = 256,
-                max_skill_steps: int = DEFAULT_SKILL_STEPS, retries: int = 0) -> RolloutResult:
+def run_episode(
+    task_id: str,
+    seed: int,
+    *,
+    failures: Any = None,
+    render: bool = False,
+    image_size: int = 256,
+    max_skill_steps: int = DEFAULT_SKILL_STEPS,
+    retries: int = 0,
+) -> RolloutResult:
     """Reset a fresh env on (`task_id`, `seed`), run the reference plan and report stages and segments."""
     env, executor = make_env_and_executor(task_id, seed, failures=failures, render=render, image_size=image_size)
     try:
-        segments = [r for r in run_reference(env, executor, max_skill_steps=max_skill_steps, retries=retries)
-                    if isinstance(r, SkillSegment)]
+        segments = [
+            r
+            for r in run_reference(env, executor, max_skill_steps=max_skill_steps, retries=retries)
+            if isinstance(r, SkillSegment)
+        ]
         return RolloutResult(task_id, seed, env.instruction, tuple(segments), env.subtask_status(), env.step_index)
     finally:
         env.close()
 
 
-def make_env_and_executor(task_id: str, seed: int, *, failures: Any = None, render: bool = False,
-                          image_size: int = 256) -> tuple[Any, Any]:
+def make_env_and_executor(
+    task_id: str, seed: int, *, failures: Any = None, render: bool = False, image_size: int = 256
+) -> tuple[Any, Any]:
     """A reset `TabletopEnv` and a `ScriptedExecutor` on it (failures off unless a `FailureConfig` is given)."""
     from harnesswam.envs.tabletop.env import TabletopEnv
     from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
 
     env = TabletopEnv(task_id, image_size=image_size, render=render)
     env.reset(seed)
-    executor = ScriptedExecutor(env, CapabilityProfile.scripted_tabletop(), failures=failures or FailureConfig.off(),
-                                seed=seed)
+    executor = ScriptedExecutor(
+        env,
+        CapabilityProfile.scripted_tabletop(),
+        failures=failures or FailureConfig.off(),
+        seed=executor_seed(task_id, seed),
+    )
     return env, executor
+
+
+def executor_seed(task_id: str, seed: int) -> int:
+    """The executor's failure seed for episode (`task_id`, `seed`): distinct per task, so episodes of different
+    tasks on one seed draw independent failures (the same seed for every task would repeat one draw sequence)."""
+    return int(np.random.SeedSequence([seed, zlib.crc32(task_id.encode("utf-8"))]).generate_state(1)[0])
 
 
 def segments_summary(segments: Sequence[SkillSegment]) -> str:
