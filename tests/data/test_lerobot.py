@@ -38,8 +38,11 @@ def synthetic_episode(length: int, seed: int) -> EpisodeFrames:
 
 
 EPISODES = [
-    ("put the red cube in the bowl", synthetic_episode(23, 0),
-     (Segment("pick up the red cube", 0, 10), Segment("place the red cube in the bowl", 11, 22, "drop"))),
+    (
+        "put the red cube in the bowl",
+        synthetic_episode(23, 0),
+        (Segment("pick up the red cube", 0, 10), Segment("place the red cube in the bowl", 11, 22, "drop")),
+    ),
     ("press the button twice", synthetic_episode(12, 1), (Segment("press the button", 0, 11),)),
     ("put the red cube in the bowl", synthetic_episode(17, 2), ()),
 ]
@@ -78,8 +81,11 @@ def test_metadata_files_follow_the_v3_layout(dataset_root: Path) -> None:
     info = json.loads((dataset_root / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == 20
     assert info["total_episodes"] == 3 and info["total_frames"] == 52 and info["total_tasks"] == 2
-    assert info["features"]["observation.state"] == {"dtype": "float32", "shape": [8], "names": [
-        "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7", "gripper"]}
+    assert info["features"]["observation.state"] == {
+        "dtype": "float32",
+        "shape": [8],
+        "names": ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7", "gripper"],
+    }
     assert info["features"][AGENT_KEY]["dtype"] == "video" and info["features"][AGENT_KEY]["shape"] == [SIZE, SIZE, 3]
     for key in (AGENT_KEY, WRIST_KEY):
         assert (dataset_root / f"videos/{key}/chunk-000/file-000.mp4").stat().st_size > 0
@@ -92,8 +98,10 @@ def test_metadata_files_follow_the_v3_layout(dataset_root: Path) -> None:
     assert np.shape(stats[AGENT_KEY]["mean"]) == (3, 1, 1) and stats["frame_index"]["max"] == [22.0]
 
     tasks = pq.read_table(dataset_root / "meta" / "tasks.parquet")
-    assert tasks.to_pydict() == {"task_index": [0, 1], "task": ["put the red cube in the bowl",
-                                                                  "press the button twice"]}
+    assert tasks.to_pydict() == {
+        "task_index": [0, 1],
+        "task": ["put the red cube in the bowl", "press the button twice"],
+    }
     assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]
 
     eps = pq.read_table(dataset_root / "meta/episodes/chunk-000/file-000.parquet").to_pydict()
@@ -114,8 +122,9 @@ def test_reader_treats_segments_without_outcomes_as_successes(dataset_root: Path
     pq.write_table(table.drop_columns(["subtask_outcomes"]), path)
     ds = LeRobotDataset(copy)
     assert [s.outcome for s in ds.episodes[0].segments] == ["success", "success"]
-    pq.write_table(table.drop_columns(["subtask_outcomes", "subtask_names", "subtask_start_frames",
-                                       "subtask_end_frames"]), path)
+    pq.write_table(
+        table.drop_columns(["subtask_outcomes", "subtask_names", "subtask_start_frames", "subtask_end_frames"]), path
+    )
     assert LeRobotDataset(copy).episodes[0].segments == ()
 
 
@@ -154,6 +163,19 @@ def test_writer_refuses_a_non_empty_output_and_leaves_nothing_when_interrupted(t
         raise KeyboardInterrupt
     assert not target.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"], "no temporary directory left behind"
+
+
+def test_writer_checks_its_output_path_and_removes_the_parents_it_created(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("a file")
+    with pytest.raises(UserError, match="is not a directory"):
+        LeRobotWriter(tmp_path / "f" / "ds", image_size=(SIZE, SIZE))
+    with pytest.raises(UserError, match="cannot create files in /proc"):
+        LeRobotWriter("/proc/harnesswam-ds", image_size=(SIZE, SIZE))
+    with pytest.raises(RuntimeError), LeRobotWriter(tmp_path / "new" / "deep" / "ds", image_size=(SIZE, SIZE)) as w:
+        assert (tmp_path / "new" / "deep").is_dir()
+        w.begin_episode("task")
+        raise RuntimeError("interrupted")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"], "parents it created are removed with the dataset"
 
 
 def test_writer_rejects_bad_frames_and_segments(tmp_path: Path) -> None:

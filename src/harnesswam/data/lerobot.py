@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from harnesswam._optional import require
+from harnesswam.data.paths import check_output_path, make_parent_dirs, remove_empty_dirs
 from harnesswam.errors import UserError
 
 CODEBASE_VERSION = "v3.0"
@@ -84,8 +85,16 @@ def features(image_size: tuple[int, int], fps: int = FPS) -> dict[str, Any]:
         "dtype": "video",
         "shape": [h, w, 3],
         "names": ["height", "width", "channels"],
-        "info": {"video.height": h, "video.width": w, "video.codec": "h264", "video.pix_fmt": "yuv420p",
-                 "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False},
+        "info": {
+            "video.height": h,
+            "video.width": w,
+            "video.codec": "h264",
+            "video.pix_fmt": "yuv420p",
+            "video.is_depth_map": False,
+            "video.fps": fps,
+            "video.channels": 3,
+            "has_audio": False,
+        },
     }
     scalar = {"shape": [1], "names": None}
     return {
@@ -146,20 +155,26 @@ class LeRobotDataset:
     def _data_rows(self, row: Mapping[str, Any], episode: int) -> dict[str, list[Any]]:
         pq = require("pyarrow.parquet", "sim")
         path = self.root / str(self.info.get("data_path", DATA_PATH)).format(
-            chunk_index=int(row.get("data/chunk_index", 0)), file_index=int(row.get("data/file_index", 0)))
+            chunk_index=int(row.get("data/chunk_index", 0)), file_index=int(row.get("data/file_index", 0))
+        )
         if not path.is_file():
             raise UserError(f"{self.root}: data file {path.relative_to(self.root)} is missing")
         table = pq.read_table(path, columns=["episode_index", "frame_index", STATE_KEY, ACTION_KEY]).to_pydict()
-        picked = sorted((f, k) for k, (e, f) in enumerate(zip(table["episode_index"], table["frame_index"],
-                                                                  strict=True)) if e == episode)
+        picked = sorted(
+            (f, k)
+            for k, (e, f) in enumerate(zip(table["episode_index"], table["frame_index"], strict=True))
+            if e == episode
+        )
         if len(picked) != int(row["length"]):
             raise UserError(f"{path}: episode {episode} has {len(picked)} rows, its episodes row says {row['length']}")
         return {key: [table[key][k] for _, k in picked] for key in (STATE_KEY, ACTION_KEY)}
 
     def _video(self, row: Mapping[str, Any], key: str, length: int) -> np.ndarray:
         path = self.root / str(self.info.get("video_path", VIDEO_PATH)).format(
-            video_key=key, chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
-            file_index=int(row.get(f"videos/{key}/file_index", 0)))
+            video_key=key,
+            chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
+            file_index=int(row.get(f"videos/{key}/file_index", 0)),
+        )
         if not path.is_file():
             raise UserError(f"{self.root}: video {path.relative_to(self.root)} is missing")
         start = round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * self.fps)
@@ -204,8 +219,10 @@ def _read_info(root: Path) -> dict[str, Any]:
         raise UserError(f"{path}: expected a JSON object")
     version = info.get("codebase_version")
     if version != CODEBASE_VERSION:
-        raise UserError(f"{path}: codebase_version is {version!r}; only LeRobot {CODEBASE_VERSION!r} datasets are "
-                        "supported (convert older ones with LeRobot's convert_dataset_v21_to_v30)")
+        raise UserError(
+            f"{path}: codebase_version is {version!r}; only LeRobot {CODEBASE_VERSION!r} datasets are "
+            "supported (convert older ones with LeRobot's convert_dataset_v21_to_v30)"
+        )
     if not isinstance(info.get("fps"), int | float) or info["fps"] <= 0:
         raise UserError(f"{path}: 'fps' must be a positive number, got {info.get('fps')!r}")
     return info
@@ -231,11 +248,12 @@ def _episode_meta(row: Mapping[str, Any], root: Path) -> EpisodeMeta:
     outcomes = row.get("subtask_outcomes") or ["success"] * len(names)  # users' datasets: all successes
     if not len(names) == len(starts) == len(ends) == len(outcomes):
         raise UserError(f"{root}/meta/episodes: episode {row['episode_index']}: subtask columns differ in length")
-    segments = tuple(Segment(str(p), int(s), int(e), str(o)) for p, s, e, o in zip(names, starts, ends, outcomes,
-                                                                                    strict=True))
-    return EpisodeMeta(index=int(row["episode_index"]), length=int(row["length"]), task=str(tasks[0]),
-                       segments=segments)
-
+    segments = tuple(
+        Segment(str(p), int(s), int(e), str(o)) for p, s, e, o in zip(names, starts, ends, outcomes, strict=True)
+    )
+    return EpisodeMeta(
+        index=int(row["episode_index"]), length=int(row["length"]), task=str(tasks[0]), segments=segments
+    )
 
 
 # ---- writer -----------------------------------------------------------------------------------------------
@@ -258,8 +276,10 @@ class _Stats:
     def to_json(self, shape: tuple[int, ...]) -> dict[str, list[Any]]:
         mean = self.total / self.count
         std = np.sqrt(np.maximum(self.squares / self.count - mean * mean, 0.0))
-        out = {k: np.asarray(a, dtype=np.float64).reshape(shape).tolist()
-               for k, a in (("mean", mean), ("std", std), ("min", self.low), ("max", self.high))}
+        out = {
+            k: np.asarray(a, dtype=np.float64).reshape(shape).tolist()
+            for k, a in (("mean", mean), ("std", std), ("min", self.low), ("max", self.high))
+        }
         return out | {"count": [self.count]}
 
 
@@ -269,8 +289,15 @@ class LeRobotWriter:
     Atomic: everything is written into a temporary directory beside `root` and renamed to `root` by `close()`;
     `abort()` (or an exception inside a `with` block) removes it, so an interrupted run leaves no half dataset."""
 
-    def __init__(self, root: str | Path, image_size: tuple[int, int] = (256, 256), fps: int = FPS,
-                 robot_type: str = "harnesswam_tabletop", crf: int = 18) -> None:
+    def __init__(
+        self,
+        root: str | Path,
+        image_size: tuple[int, int] = (256, 256),
+        fps: int = FPS,
+        robot_type: str = "harnesswam_tabletop",
+        crf: int = 18,
+    ) -> None:
+        check_output_path(root)
         self.root = Path(root)
         if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
             raise UserError(f"output {self.root} already exists and is not empty; choose a new directory")
@@ -278,14 +305,29 @@ class LeRobotWriter:
         if h % 2 or w % 2 or h < 16 or w < 16:
             raise UserError(f"image size {image_size} must be even and at least 16 pixels (H.264, yuv420p)")
         self.image_size, self.fps, self.robot_type, self.crf = (h, w), fps, robot_type, crf
-        self.root.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.", suffix=".partial", dir=self.root.parent))
+        self._created = make_parent_dirs(self.root)
+        try:
+            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.", suffix=".partial", dir=self.root.parent))
+        except OSError as exc:
+            remove_empty_dirs(self._created)
+            raise UserError(f"cannot write the dataset beside {self.root} ({exc.strerror or exc})") from None
         self._videos: dict[str, Any] = {}
         self._data_writer: Any = None
         self._episode_rows: list[dict[str, Any]] = []
         self._tasks: dict[str, int] = {}
-        self._stats = {k: _Stats() for k in (*VIDEO_KEYS, STATE_KEY, ACTION_KEY, "timestamp", "frame_index",
-                                             "episode_index", "index", "task_index")}
+        self._stats = {
+            k: _Stats()
+            for k in (
+                *VIDEO_KEYS,
+                STATE_KEY,
+                ACTION_KEY,
+                "timestamp",
+                "frame_index",
+                "episode_index",
+                "index",
+                "task_index",
+            )
+        }
         self._frames = 0  # frames written so far (the global index of the next frame)
         self._current: dict[str, Any] | None = None
         self._closed = False
@@ -334,10 +376,15 @@ class LeRobotWriter:
         segments_valid(segments, n)  # on a bad segment the episode stays open
         self._current = None
         task_index = self._tasks.setdefault(cur["task"], len(self._tasks))
-        cols = {STATE_KEY: np.stack(cur["state"]), ACTION_KEY: np.stack(cur["action"]),
-                "timestamp": (np.arange(n) / self.fps).astype(np.float32), "frame_index": np.arange(n),
-                "episode_index": np.full(n, ep), "index": self._frames + np.arange(n),
-                "task_index": np.full(n, task_index)}
+        cols = {
+            STATE_KEY: np.stack(cur["state"]),
+            ACTION_KEY: np.stack(cur["action"]),
+            "timestamp": (np.arange(n) / self.fps).astype(np.float32),
+            "frame_index": np.arange(n),
+            "episode_index": np.full(n, ep),
+            "index": self._frames + np.arange(n),
+            "task_index": np.full(n, task_index),
+        }
         self._write_rows(cols)
         for key, values in cols.items():
             self._stats[key].add(values.reshape(n, -1))
@@ -345,8 +392,9 @@ class LeRobotWriter:
         self._frames += n
         return EpisodeMeta(ep, n, cur["task"], tuple(segments))
 
-    def add_episode(self, task: str, frames: EpisodeFrames, segments: Sequence[Segment] = (),
-                    extra: Mapping[str, Any] | None = None) -> EpisodeMeta:
+    def add_episode(
+        self, task: str, frames: EpisodeFrames, segments: Sequence[Segment] = (), extra: Mapping[str, Any] | None = None
+    ) -> EpisodeMeta:
         """Write a whole episode held in memory."""
         self.begin_episode(task)
         for t in range(len(frames)):
@@ -354,18 +402,30 @@ class LeRobotWriter:
         return self.end_episode(segments, extra)
 
     def _episode_row(self, ep: int, task: str, n: int, segments: Sequence[Segment]) -> dict[str, Any]:
-        row: dict[str, Any] = {"episode_index": ep, "tasks": [task], "length": n, "data/chunk_index": 0,
-                               "data/file_index": 0, "dataset_from_index": self._frames,
-                               "dataset_to_index": self._frames + n}
+        row: dict[str, Any] = {
+            "episode_index": ep,
+            "tasks": [task],
+            "length": n,
+            "data/chunk_index": 0,
+            "data/file_index": 0,
+            "dataset_from_index": self._frames,
+            "dataset_to_index": self._frames + n,
+        }
         for key in VIDEO_KEYS:
-            row |= {f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
-                    f"videos/{key}/from_timestamp": self._frames / self.fps,
-                    f"videos/{key}/to_timestamp": (self._frames + n) / self.fps}
-        return row | {"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0,
-                      "subtask_names": [s.prompt for s in segments],
-                      "subtask_start_frames": [s.start for s in segments],
-                      "subtask_end_frames": [s.end for s in segments],
-                      "subtask_outcomes": [s.outcome for s in segments]}
+            row |= {
+                f"videos/{key}/chunk_index": 0,
+                f"videos/{key}/file_index": 0,
+                f"videos/{key}/from_timestamp": self._frames / self.fps,
+                f"videos/{key}/to_timestamp": (self._frames + n) / self.fps,
+            }
+        return row | {
+            "meta/episodes/chunk_index": 0,
+            "meta/episodes/file_index": 0,
+            "subtask_names": [s.prompt for s in segments],
+            "subtask_start_frames": [s.start for s in segments],
+            "subtask_end_frames": [s.end for s in segments],
+            "subtask_outcomes": [s.outcome for s in segments],
+        }
 
     # -- files --
 
@@ -375,16 +435,27 @@ class LeRobotWriter:
             path = self._tmp / VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0)
             path.parent.mkdir(parents=True, exist_ok=True)
             self._videos[key] = imageio.get_writer(
-                path, format="FFMPEG", mode="I", fps=self.fps, codec="libx264", pixelformat="yuv420p", quality=None,
-                macro_block_size=1, ffmpeg_log_level="error",
-                output_params=["-crf", str(self.crf), "-preset", "veryfast", "-g", str(2 * self.fps)])
+                path,
+                format="FFMPEG",
+                mode="I",
+                fps=self.fps,
+                codec="libx264",
+                pixelformat="yuv420p",
+                quality=None,
+                macro_block_size=1,
+                ffmpeg_log_level="error",
+                output_params=["-crf", str(self.crf), "-preset", "veryfast", "-g", str(2 * self.fps)],
+            )
         return self._videos[key]
 
     def _write_rows(self, cols: Mapping[str, np.ndarray]) -> None:
         pa, pq = require("pyarrow", "sim"), require("pyarrow.parquet", "sim")
-        arrays = {k: pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1), pa.float32()), v.shape[1])
-                  if v.ndim == 2 else pa.array(v, pa.float32() if k == "timestamp" else pa.int64())
-                  for k, v in cols.items()}
+        arrays = {
+            k: pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1), pa.float32()), v.shape[1])
+            if v.ndim == 2
+            else pa.array(v, pa.float32() if k == "timestamp" else pa.int64())
+            for k, v in cols.items()
+        }
         table = pa.table(arrays)
         if self._data_writer is None:
             path = self._tmp / DATA_PATH.format(chunk_index=0, file_index=0)
@@ -412,10 +483,13 @@ class LeRobotWriter:
         return self.root
 
     def abort(self) -> None:
-        """Drop everything written so far."""
-        self._finish_files()
-        shutil.rmtree(self._tmp, ignore_errors=True)
-        self._closed = True
+        """Drop everything written so far (and the parent directories this writer created)."""
+        try:
+            self._finish_files()
+        finally:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            remove_empty_dirs(self._created)
+            self._closed = True
 
     def _finish_files(self) -> None:
         for writer in self._videos.values():
@@ -429,29 +503,53 @@ class LeRobotWriter:
         pa, pq = require("pyarrow", "sim"), require("pyarrow.parquet", "sim")
         meta = self._tmp / "meta"
         (meta / "episodes" / "chunk-000").mkdir(parents=True, exist_ok=True)
-        pq.write_table(pa.Table.from_pylist(self._episode_rows), self._tmp / EPISODES_PATH.format(chunk_index=0,
-                                                                                                  file_index=0))
+        pq.write_table(
+            pa.Table.from_pylist(self._episode_rows), self._tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        )
         pq.write_table(_tasks_table(pa, self._tasks), meta / "tasks.parquet")
         feats = features(self.image_size, self.fps)
         stats = {k: s.to_json((3, 1, 1) if k in VIDEO_KEYS else (-1,)) for k, s in self._stats.items()}
         n = len(self._episode_rows)
-        info = {"codebase_version": CODEBASE_VERSION, "robot_type": self.robot_type, "total_episodes": n,
-                "total_frames": self._frames, "total_tasks": len(self._tasks), "chunks_size": 1000,
-                "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": self.fps,
-                "splits": {"train": f"0:{n}"}, "data_path": DATA_PATH, "video_path": VIDEO_PATH, "features": feats}
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": self.robot_type,
+            "total_episodes": n,
+            "total_frames": self._frames,
+            "total_tasks": len(self._tasks),
+            "chunks_size": 1000,
+            "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200,
+            "fps": self.fps,
+            "splits": {"train": f"0:{n}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH,
+            "features": feats,
+        }
         _write_json(meta / "stats.json", stats)
         _write_json(meta / "info.json", info)
 
 
 def _tasks_table(pa: Any, tasks: Mapping[str, int]) -> Any:
     """tasks.parquet as LeRobot writes it with pandas: the task string is the (named) index."""
-    pandas_meta = {"index_columns": ["task"], "column_indexes": [], "columns": [
-        {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-         "metadata": None},
-        {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
-        "creator": {"library": "pyarrow", "version": pa.__version__}, "pandas_version": "2.2.0"}
-    table = pa.table({"task_index": pa.array(list(tasks.values()), pa.int64()),
-                      "task": pa.array(list(tasks), pa.string())})
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.2.0",
+    }
+    table = pa.table(
+        {"task_index": pa.array(list(tasks.values()), pa.int64()), "task": pa.array(list(tasks), pa.string())}
+    )
     return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
 
 

@@ -35,6 +35,7 @@ N_JOINTS = len(S.ARM_JOINTS)
 ACTION_DIM = N_JOINTS + 1
 CONTROL_SUBSTEPS = 25  # physics steps per control step (2 ms each -> 50 ms, 20 Hz)
 CONTROL_DT = 0.05  # seconds per control step
+MAX_IMAGE_SIZE = 1024  # pixels: largest camera resolution (a square frame pair at 1024 is 6 MB)
 MAX_JOINT_DELTA = 0.08  # rad: largest change of a joint target per control step (1.6 rad/s)
 MAX_GRIPPER_DELTA = 0.25  # largest change of the gripper target per control step
 MAX_TRACKING_ERROR = 0.35  # rad: joint targets stay within this of the measured joints (bounds actuator force)
@@ -69,10 +70,19 @@ def resolve_task(task: str | TaskDef) -> TaskDef:
 class TabletopEnv:
     """One tabletop task: `reset(seed)` samples an episode, `step(action)` advances 50 ms."""
 
-    def __init__(self, task: str | TaskDef, image_size: int = 256, control_substeps: int = CONTROL_SUBSTEPS,
-                 render: bool = True, render_config: RenderConfig | None = None) -> None:
-        if image_size <= 0 or control_substeps <= 0:
-            raise UserError(f"image_size and control_substeps must be positive, got {image_size}, {control_substeps}")
+    def __init__(
+        self,
+        task: str | TaskDef,
+        image_size: int = 256,
+        control_substeps: int = CONTROL_SUBSTEPS,
+        render: bool = True,
+        render_config: RenderConfig | None = None,
+    ) -> None:
+        if not 0 < image_size <= MAX_IMAGE_SIZE or control_substeps <= 0:
+            raise UserError(
+                f"image_size must be in 1..{MAX_IMAGE_SIZE} and control_substeps positive, got "
+                f"{image_size}, {control_substeps}"
+            )
         self._task = resolve_task(task)
         self.task_id: str = self._task.id
         self.step_budget: int = int(self._task.step_budget)
@@ -255,8 +265,13 @@ class TabletopEnv:
             agent, wrist = self._renderer.render_pair(self._data)
         else:
             agent, wrist = self._blank, self._blank
-        return Observation(agent_rgb=agent, wrist_rgb=wrist, q=self._data.qpos[self._qadr].copy(),
-                           u=self._reader.gripper_opening(), step=self._step)
+        return Observation(
+            agent_rgb=agent,
+            wrist_rgb=wrist,
+            q=self._data.qpos[self._qadr].copy(),
+            u=self._reader.gripper_opening(),
+            step=self._step,
+        )
 
     def embodiment_state(self) -> EmbodimentState:
         """Measured arm joints and gripper opening."""
@@ -338,7 +353,8 @@ def register_gym_envs() -> tuple[str, ...]:
         task_id = task if isinstance(task, str) else task.id
         env_id = gym_id(task_id)
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point="harnesswam.envs.tabletop._gym:TabletopGymEnv",
-                               kwargs={"task": task_id})
+            gymnasium.register(
+                id=env_id, entry_point="harnesswam.envs.tabletop._gym:TabletopGymEnv", kwargs={"task": task_id}
+            )
         ids.append(env_id)
     return tuple(ids)
