@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +32,22 @@ def _reference_prompts(task_id: str, seed: int) -> list[str]:
 @pytest.mark.slow
 def test_demos_writes_a_readable_dataset_with_skill_segments(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "demos"
-    code = main(["demos", "--episodes", "2", "--out", str(out), "--tasks", f"{TASK},tabletop/counting-press-v0",
-                 "--seed", "3", "--no-failures", "--image-size", str(SIZE)])
+    code = main(
+        [
+            "demos",
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+            "--tasks",
+            f"{TASK},tabletop/counting-press-v0",
+            "--seed",
+            "3",
+            "--no-failures",
+            "--image-size",
+            str(SIZE),
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     assert "wrote 2 episodes (2 complete" in capsys.readouterr().out
     ds = LeRobotDataset(out)
@@ -54,7 +73,8 @@ def test_record_writes_a_side_by_side_video(tmp_path: Path, capsys: pytest.Captu
     out = tmp_path / "videos" / "refill.mp4"
     assert main(["record", "--task", TASK, "--seed", "0", "--out", str(out), "--image-size", str(SIZE)]) == 0
     printed = capsys.readouterr().out
-    assert "(complete)" in printed
+    names = [st.name for st in get_task(TASK).sample(np.random.default_rng(0)).stages]
+    assert f"stages: {len(names)}/{len(names)} met (" + ", ".join(f"{n} ✓" for n in names) + ")" in printed
     frames = read_video(out, 0, 10_000)
     assert len(frames) == int(printed.split(": ")[1].split()[0]) and frames[0].shape == (SIZE, 2 * SIZE, 3)
     assert list(out.parent.iterdir()) == [out], "no temporary file left behind"
@@ -76,8 +96,9 @@ def test_existing_output_and_bad_options_exit_2(tmp_path: Path, capsys: pytest.C
     assert "already exists and is not empty" in capsys.readouterr().err
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert main(["demos", "--episodes", "0", "--out", str(tmp_path / "a")]) == 2
-    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "b"), "--family", "transfer",
-                 "--tasks", TASK]) == 2
+    assert (
+        main(["demos", "--episodes", "1", "--out", str(tmp_path / "b"), "--family", "transfer", "--tasks", TASK]) == 2
+    )
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "c"), "--family", "juggling"]) == 2
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--image-size", "15"]) == 2
     assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.gif")]) == 2
@@ -85,3 +106,92 @@ def test_existing_output_and_bad_options_exit_2(tmp_path: Path, capsys: pytest.C
     for words in ("at least 1", "not both", "unknown task family", "even number", ".mp4"):
         assert words in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["full"]
+
+
+def test_stages_line_names_each_stage_and_counts_the_met_ones() -> None:
+    from harnesswam.commands.sim import stages_line
+
+    line = stages_line((("open top drawer", True), ("cube on plate", False), ("drawers closed", True)))
+    assert line == "stages: 2/3 met (open top drawer ✓, cube on plate ✗, drawers closed ✓)"
+
+
+def _one_line_error(capsys: pytest.CaptureFixture, *words: str) -> None:
+    captured = capsys.readouterr()
+    assert captured.out == "", "no partial output"
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("harnesswam: error: "), captured.err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    (tmp_path / "f").write_text("a file, not a directory")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "f" / "ds")]) == 2
+    _one_line_error(capsys, "is not a directory", "f")
+    assert main(["record", "--task", TASK, "--out", str(tmp_path / "f" / "x.mp4")]) == 2
+    _one_line_error(capsys, "is not a directory")
+    assert main(["record", "--task", TASK, "--out", str(tmp_path / "f" / "deeper" / "x.mp4")]) == 2
+    _one_line_error(capsys, "is not a directory")
+    assert main(["record", "--task", TASK, "--out", "/proc/x.mp4"]) == 2
+    _one_line_error(capsys, "cannot create files in /proc")
+    assert main(["demos", "--episodes", "1", "--out", "/proc/harnesswam-ds"]) == 2
+    _one_line_error(capsys, "cannot create files in /proc")
+    assert sorted(p.name for p in tmp_path.iterdir()) == before, "nothing written, no probe left"
+
+
+@pytest.mark.parametrize("size", ["100000", "1026", "14", "17"])
+def test_image_size_is_bounded(tmp_path: Path, capsys: pytest.CaptureFixture, size: str) -> None:
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "ds"), "--image-size", size]) == 2
+    _one_line_error(capsys, "16..1024", size)
+    assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.mp4"), "--image-size", size]) == 2
+    _one_line_error(capsys, "16..1024")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _terminate_when_temp_appears(args: list[str], workdir: Path, pattern: str) -> subprocess.CompletedProcess:
+    """Start `python -m harnesswam.cli ARGS`, send SIGTERM once a temporary output matching `pattern` exists."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harnesswam.cli", *args],
+        cwd=workdir,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=os.environ | {"MUJOCO_GL": "egl"},
+    )
+    deadline = time.monotonic() + 60
+    while not list(workdir.rglob(pattern)):
+        assert proc.poll() is None, f"finished before it could be interrupted: {proc.communicate()}"
+        assert time.monotonic() < deadline, "no temporary output appeared"
+        time.sleep(0.05)
+    time.sleep(1.0)  # well inside the episode: frames are being written
+    assert proc.poll() is None, "finished before it could be interrupted"
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.mark.slow
+def test_sigterm_during_record_leaves_no_temporary_file(tmp_path: Path) -> None:
+    args = ["record", "--task", "tabletop/occlusion-search-two-v0", "--out", "videos/y.mp4", "--image-size", "64"]
+    done = _terminate_when_temp_appears(args, tmp_path, ".y.*.mp4")
+    assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+    assert list(tmp_path.rglob("*")) == [], "no temporary file, no half video, no directory created for it"
+
+
+@pytest.mark.slow
+def test_sigterm_during_demos_leaves_no_partial_dataset(tmp_path: Path) -> None:
+    args = [
+        "demos",
+        "--episodes",
+        "3",
+        "--out",
+        "data/ds",
+        "--image-size",
+        "32",
+        "--tasks",
+        "tabletop/occlusion-search-v0",
+    ]
+    done = _terminate_when_temp_appears(args, tmp_path, ".ds.*.partial")
+    assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+    assert list(tmp_path.rglob("*")) == [], "no partial dataset left"

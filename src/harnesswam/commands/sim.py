@@ -1,4 +1,5 @@
-"""CLI commands of the tabletop suite: `demos` (a LeRobot v3 dataset of reference episodes) and `record` (a video)."""
+"""CLI commands of the tabletop suite: `demos` (a LeRobot v3 dataset of reference episodes), `record` (a video)
+and `tasks` (the task registry, with measured statistics)."""
 
 from __future__ import annotations
 
@@ -14,14 +15,17 @@ import typer
 from harnesswam.errors import UserError
 
 DEMO_RETRIES = 2  # retries of a failed skill in demonstrations (failure segments followed by recoveries)
+MIN_IMAGE_SIZE = 16  # pixels (H.264 with yuv420p needs even sizes; the largest is envs.tabletop.env.MAX_IMAGE_SIZE)
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
     app.command("demos", help="Run reference decompositions with the scripted executor; write a LeRobot v3 dataset.")(
-        demos)
+        demos
+    )
     app.command("record", help="Write an mp4 of one reference episode (agent view, optionally with the wrist view).")(
-        record)
+        record
+    )
 
 
 def select_tasks(tasks: str | None, family: str | None) -> list[str]:
@@ -41,8 +45,12 @@ def select_tasks(tasks: str | None, family: str | None) -> list[str]:
 
 
 def _check_image_size(size: int) -> None:
-    if size < 16 or size % 2:
-        raise UserError(f"--image-size must be an even number of pixels >= 16, got {size}")
+    from harnesswam.envs.tabletop.env import MAX_IMAGE_SIZE
+
+    if not MIN_IMAGE_SIZE <= size <= MAX_IMAGE_SIZE or size % 2:
+        raise UserError(
+            f"--image-size must be an even number of pixels in {MIN_IMAGE_SIZE}..{MAX_IMAGE_SIZE}, got {size}"
+        )
 
 
 def _failures(enabled: bool) -> Any:
@@ -61,12 +69,21 @@ def demos(
     image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
 ) -> None:
     """Run reference decompositions across tasks and write the LeRobot v3 demonstration dataset."""
+    from harnesswam.data.paths import check_output_path
+
     if episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     _check_image_size(image_size)
     ids = select_tasks(tasks, family)
+    check_output_path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UserError(f"output {out} already exists and is not empty; choose a new directory")
+    done = _write_demos(out, ids, episodes, seed, _failures(failures), image_size)
+    print(f"wrote {episodes} episodes ({done} complete, all stages true) to {out}")
+
+
+def _write_demos(out: Path, ids: list[str], episodes: int, seed: int, failures: Any, image_size: int) -> int:
+    """Write the dataset (atomically: nothing is left at or beside `out` if anything fails); return #complete."""
     from tqdm import tqdm
 
     from harnesswam.data.lerobot import LeRobotWriter
@@ -77,8 +94,8 @@ def demos(
         for k in bar:
             task_id = ids[k % len(ids)]
             bar.set_postfix_str(task_id.split("/")[-1])
-            done += write_demo(writer, task_id, seed + k, failures=_failures(failures), image_size=image_size)
-    print(f"wrote {episodes} episodes ({done} complete, all stages true) to {out}")
+            done += write_demo(writer, task_id, seed + k, failures=failures, image_size=image_size)
+    return done
 
 
 def write_demo(writer: Any, task_id: str, seed: int, *, failures: Any, image_size: int) -> bool:
@@ -98,8 +115,9 @@ def write_demo(writer: Any, task_id: str, seed: int, *, failures: Any, image_siz
                 case SkillSegment(prompt=prompt, start=start, end=end, outcome=outcome) if end >= start:
                     segments.append(Segment(prompt, start, end, outcome))
         stages = env.subtask_status()
-        writer.end_episode(segments, {"harnesswam/task_id": task_id, "harnesswam/seed": seed,
-                                      "harnesswam/stages": list(stages)})
+        writer.end_episode(
+            segments, {"harnesswam/task_id": task_id, "harnesswam/seed": seed, "harnesswam/stages": list(stages)}
+        )
         return all(stages)
     finally:
         env.close()
@@ -114,6 +132,7 @@ def record(
     image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
 ) -> None:
     """Write a video of the reference episode of (task, seed)."""
+    from harnesswam.data.paths import check_output_path
     from harnesswam.envs.tabletop.tasks import get_task
 
     task_id = get_task(task).id
@@ -122,27 +141,65 @@ def record(
         raise UserError(f"--out must name an .mp4 file, got {out}")
     if out.is_dir():
         raise UserError(f"--out {out} is a directory")
+    check_output_path(out)
     steps, stages = write_video(task_id, seed, out, wrist=wrist, failures=_failures(failures), image_size=image_size)
-    verdict = "complete" if all(stages) else "incomplete"
-    print(f"wrote {out}: {steps} frames at 20 fps; stages {''.join('1' if s else '0' for s in stages)} ({verdict})")
+    print(f"wrote {out}: {steps} frames at 20 fps; {stages_line(stages)}")
 
 
-def write_video(task_id: str, seed: int, out: Path, *, wrist: bool, failures: Any,
-                image_size: int) -> tuple[int, tuple[bool, ...]]:
-    """Render a reference episode into `out` (written to a temporary file, renamed when complete)."""
+def stages_line(stages: tuple[tuple[str, bool], ...]) -> str:
+    """ "stages: 2/3 met (open top drawer ✓, cube on plate ✗, ...)" from (name, value) pairs."""
+    met = sum(v for _, v in stages)
+    marks = ", ".join(f"{name} {'✓' if value else '✗'}" for name, value in stages)
+    return f"stages: {met}/{len(stages)} met ({marks})"
+
+
+def write_video(
+    task_id: str, seed: int, out: Path, *, wrist: bool, failures: Any, image_size: int
+) -> tuple[int, tuple[tuple[str, bool], ...]]:
+    """Render a reference episode into `out`; return the frame count and (stage name, value) pairs. The video is
+    written to a temporary file beside `out` and renamed when complete; on any exception or interrupt the
+    temporary file (and any parent directory created for it) is removed."""
+    from harnesswam.data.paths import make_parent_dirs, remove_empty_dirs
+
+    created = make_parent_dirs(out)
+    tmp: str | None = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".mp4", dir=out.parent)
+        os.close(fd)
+        steps, stages = _render_episode(task_id, seed, Path(tmp), wrist=wrist, failures=failures, image_size=image_size)
+        os.replace(tmp, out)
+        tmp = None
+        return steps, stages
+    except OSError as exc:
+        raise UserError(f"cannot write {out} ({exc.strerror or exc})") from None
+    finally:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+            remove_empty_dirs(created)
+
+
+def _render_episode(
+    task_id: str, seed: int, path: Path, *, wrist: bool, failures: Any, image_size: int
+) -> tuple[int, tuple[tuple[str, bool], ...]]:
     import imageio.v2 as imageio
 
     from harnesswam.envs.tabletop.rollout import StepRecord, make_env_and_executor, run_reference
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".mp4", dir=out.parent)
-    os.close(fd)
     env, executor = make_env_and_executor(task_id, seed, failures=failures, render=True, image_size=image_size)
     steps = 0
     try:
-        with imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=20, codec="libx264", pixelformat="yuv420p",
-                                quality=None, macro_block_size=1, ffmpeg_log_level="error",
-                                output_params=["-crf", "20", "-preset", "veryfast"]) as video:
+        with imageio.get_writer(
+            path,
+            format="FFMPEG",
+            mode="I",
+            fps=20,
+            codec="libx264",
+            pixelformat="yuv420p",
+            quality=None,
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+            output_params=["-crf", "20", "-preset", "veryfast"],
+        ) as video:
             for rec in run_reference(env, executor, retries=DEMO_RETRIES if failures.enabled else 0):
                 if isinstance(rec, StepRecord):
                     frame = np.hstack([rec.obs.agent_rgb, rec.obs.wrist_rgb]) if wrist else rec.obs.agent_rgb
@@ -150,8 +207,7 @@ def write_video(task_id: str, seed: int, out: Path, *, wrist: bool, failures: An
                     steps += 1
             last = env.observe()
             video.append_data(np.hstack([last.agent_rgb, last.wrist_rgb]) if wrist else last.agent_rgb)
-        os.replace(tmp, out)
-        return steps + 1, env.subtask_status()
+        names = [stage.name for stage in env.instance.stages]
+        return steps + 1, tuple(zip(names, env.subtask_status(), strict=True))
     finally:
         env.close()
-        Path(tmp).unlink(missing_ok=True)
