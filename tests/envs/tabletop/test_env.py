@@ -191,3 +191,9 @@ def test_every_task_renders_identically_from_the_same_seed_and_differently_from_
     for t, (x, y) in enumerate(zip(a, b, strict=True)):
         assert _same(x, y), f"{task_id}: two envs on seed 5 differ at step {t}"
     assert not np.array_equal(a[0].agent_rgb, c[0].agent_rgb), f"{task_id}: seeds 5 and 6 render the same scene"
+
+
+@pytest.mark.parametrize("size", [0, -4, 1025, 100_000])
+def test_image_size_outside_1_to_1024_is_a_user_error(size: int) -> None:
+    with pytest.raises(UserError, match=r"1\.\.1024"):
+        TabletopEnv(SceneTask(), image_size=size, render=False)
