@@ -1,22 +1,29 @@
-"""Property tests of the projection: total on arbitrary input, schema-valid, sound, idempotent, history-safe."""
+"""Property tests of the projection: total on arbitrary input, schema-valid, sound, idempotent, history-safe.
+
+Two generators: `raw_plans` (plan-shaped documents with garbage mixed in, over the example scene) for the
+properties that must hold on any input, and `plangen.valid_cases` (plans built by forward simulation over
+generated scenes, 5-40 nodes) for soundness, idempotence and re-projection, checked by an independent simulator
+over the list order and several random topological orders of each compiled plan. Each property counts what it
+saw and asserts a floor, so a generator that drifts into mostly infeasible plans fails the test.
+"""
 
 from __future__ import annotations
 
+import random
+from collections import Counter
 from typing import Any
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator
 
 from harnesswam.skills.compiler import compile_plan, reproject
-from harnesswam.skills.conditions import parse_condition
-from harnesswam.skills.ontology import ontology
 from harnesswam.skills.results import CompiledPlan, Infeasible
 from harnesswam.skills.scene import SceneState
 from harnesswam.skills.schema import json_schema
-from harnesswam.skills.world import World
 
 from .conftest import EXAMPLES
+from .plangen import Case, State, check_order, final_state, topological_orders, valid_cases
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 COMPILED = Draft202012Validator(json_schema("compiled"))
@@ -178,64 +185,138 @@ def test_compile_never_raises_on_arbitrary_json(doc: Any, sc: SceneState) -> Non
     assert isinstance(result, Infeasible) and result.invalid_input
 
 
-@SETTINGS
-@given(doc=raw_plans(), sc=scenes())
-def test_every_result_validates_against_the_schema(doc: dict[str, Any], sc: SceneState) -> None:
-    _check_result(compile_plan(doc, sc))
+def test_every_result_validates_against_the_schema_and_compiled_ones_are_fixed_points() -> None:
+    seen: Counter[str] = Counter()
+
+    @SETTINGS
+    @given(doc=raw_plans(), sc=scenes())
+    def prop(doc: dict[str, Any], sc: SceneState) -> None:
+        result = compile_plan(doc, sc)
+        _check_result(result)
+        seen["all"] += 1
+        event(f"random plan: {'compiled' if result.executable else 'infeasible'}")
+        if isinstance(result, CompiledPlan):
+            seen["compiled"] += 1
+            again = compile_plan(result.to_plan(), sc)
+            assert isinstance(again, CompiledPlan)
+            assert again.nodes == result.nodes and again.repairs == ()
+
+    prop()
+    _report("random plans, schema", seen)
+    assert seen["all"] >= 100
 
 
-def resimulate(plan: CompiledPlan, scene: SceneState) -> list[str]:
-    """Run the compiled nodes in runtime order in a fresh world; the preconditions found false."""
-    var_types = {v["name"]: v["type"] for v in plan.variables}
-    bound = {f"?{k}": v for k, v in scene.bound().items() if k in var_types}
-    from harnesswam.skills.ontology import EntityType
-
-    world = World.from_scene(scene, {k: EntityType(t) for k, t in var_types.items() if f"?{k}" not in bound})
-    done: set[str] = set()
-    order = list(plan.nodes)
-    false = []
-    while order:
-        n = next(x for x in order if all(d in done for d in x.deps))
-        order.remove(n)
-        done.add(n.id)
-        pre = [parse_condition(c).substitute(bound) for c in n.pre]
-        args = {k: bound.get(v, v) for k, v in n.args.items()}
-        prim = ontology().primitive(n.op) if n.kind == "motor" else None
-        if prim is not None:
-            pre += [x.substitute(args) for x in prim.pre]
-        false += [f"{n.id}: {x}" for x in pre if world.evaluate(x) is False]
-        if prim is not None:
-            for x in prim.eff:
-                world.apply(x.substitute(args), n.id)
-            for c in n.eff:
-                world.apply(parse_condition(c, effect=True).substitute(bound), n.id)
-    return false
+ORDERS = 6  # random topological orders checked per compiled plan, besides the list order
+VALID = settings(max_examples=130, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
-@SETTINGS
-@given(doc=raw_plans(), sc=scenes())
-def test_accepted_plans_simulate_without_violated_preconditions_and_are_fixed_points(
-    doc: dict[str, Any], sc: SceneState
-) -> None:
-    result = compile_plan(doc, sc)
+def _report(name: str, seen: Counter[str]) -> None:
+    print(f"\n{name}: {seen['compiled']} of {seen['all']} compiled, {seen['big']} with >= 5 nodes")
+
+
+def _compile_case(case: Case, seen: Counter[str]) -> CompiledPlan | None:
+    result = compile_plan(case.plan, SceneState.from_json(case.scene))
+    _check_result(result)
+    seen["all"] += 1
+    event(f"valid plan: {'compiled' if result.executable else 'infeasible'}")
     if not isinstance(result, CompiledPlan):
-        return
-    assert resimulate(result, sc) == []
-    assert all(
-        n.prompt is not None
-        for n in result.nodes
-        if n.kind == "motor" and not any(v.startswith("?") and v[1:] not in sc.bound() for v in n.args.values())
-    )
-    again = compile_plan(result.to_plan(), sc)
-    assert isinstance(again, CompiledPlan)
-    assert again.nodes == result.nodes and again.variables == result.variables
-    assert again.repairs == ()
+        assert case.shuffled or case.repairs_needed, result.violations  # a plan valid as listed compiles
+        return None
+    seen["compiled"] += 1
+    seen["big"] += len(result.nodes) >= 5
+    return result
+
+
+def test_accepted_plans_run_in_every_topological_order() -> None:
+    seen: Counter[str] = Counter()
+
+    @VALID
+    @given(case=valid_cases(), rnd=st.randoms(use_true_random=False))
+    def prop(case: Case, rnd: random.Random) -> None:
+        result = _compile_case(case, seen)
+        if result is None:
+            return
+        nodes = [n.to_json() for n in result.nodes]
+        ids = [n["id"] for n in nodes]
+        assert all(ids.index(d) < i for i, n in enumerate(nodes) for d in n["deps"])  # listed topologically
+        for order in topological_orders(nodes, rnd, ORDERS, set()):
+            assert check_order(case.scene, nodes, order) == [], order
+        assert all(n["prompt"] is not None for n in nodes if n["kind"] == "motor")
+        if not case.shuffled and not case.repairs_needed:  # then the compiler keeps the plan's own order
+            end = final_state(case.scene, nodes)
+            assert (end.holding, end.opened, end.loc, end.presses) == (
+                case.final.holding,
+                case.final.opened,
+                case.final.loc,
+                case.final.presses,
+            )
+
+    prop()
+    _report("valid plans, soundness", seen)
+    assert seen["big"] >= 100
+
+
+def test_compiling_a_compiled_plan_returns_it_unchanged() -> None:
+    seen: Counter[str] = Counter()
+
+    @VALID
+    @given(case=valid_cases())
+    def prop(case: Case) -> None:
+        result = _compile_case(case, seen)
+        if result is None:
+            return
+        scene = SceneState.from_json(case.scene)
+        again = compile_plan(result.to_plan(), scene)
+        assert isinstance(again, CompiledPlan), again.violations
+        assert again.nodes == result.nodes and again.variables == result.variables
+        assert again.repairs == () and again.assumptions == result.assumptions
+
+    prop()
+    _report("valid plans, idempotence", seen)
+    assert seen["big"] >= 100
+
+
+def test_reprojection_after_executing_a_prefix_keeps_it_and_stays_sound() -> None:
+    seen: Counter[str] = Counter()
+
+    @VALID
+    @given(case=valid_cases(), frac=st.floats(0, 1), rnd=st.randoms(use_true_random=False))
+    def prop(case: Case, frac: float, rnd: random.Random) -> None:
+        result = _compile_case(case, seen)
+        if result is None:
+            return
+        graph, state = result.to_graph(), State.of(case.scene)
+        for _ in range(int(frac * len(result.nodes))):  # run a prefix, in the runtime's order
+            nxt = graph.next_ready()
+            assert nxt is not None and state.run(result.node(nxt.id).to_json()) is None
+            graph.mark_running(nxt.id)
+            graph.mark_done(nxt.id)
+        before = {nid: graph.node(nid) for nid in graph.started()}
+        now = state.to_scene()
+        again = reproject(graph, SceneState.from_json(now))
+        _check_result(again)
+        assert isinstance(again, CompiledPlan), again.violations
+        nodes = again.to_nodes()
+        assert nodes[: len(before)] == [before[n.id] for n in nodes[: len(before)]]
+        assert {n.id for n in nodes[: len(before)]} == set(before)
+        suffix = [n.to_json() for n in again.nodes[len(before) :]]
+        assert suffix == [n.to_json() for n in result.nodes if n.id not in before]  # the evidence agreed
+        assert again.repairs == ()
+        for order in topological_orders(suffix, rnd, ORDERS, set(before)):
+            assert check_order(now, suffix, order) == [], order
+        graph.replace_suffix(nodes, again.to_variables())
+        assert {nid: graph.node(nid) for nid in before} == before
+
+    prop()
+    _report("valid plans, re-projection", seen)
+    assert seen["big"] >= 100
 
 
 @SETTINGS
 @given(doc=raw_plans(), sc=scenes(), k=st.integers(0, 6), sc2=scenes())
 def test_reprojection_never_alters_started_nodes(doc: dict[str, Any], sc: SceneState, k: int, sc2: SceneState) -> None:
     result = compile_plan(doc, sc)
+    event(f"random plan: {'compiled' if result.executable else 'infeasible'}")
     if not isinstance(result, CompiledPlan) or not result.nodes:
         return
     graph = result.to_graph()
