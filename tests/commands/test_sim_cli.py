@@ -195,3 +195,50 @@ def test_sigterm_during_demos_leaves_no_partial_dataset(tmp_path: Path) -> None:
     done = _terminate_when_temp_appears(args, tmp_path, ".ds.*.partial")
     assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
     assert list(tmp_path.rglob("*")) == [], "no partial dataset left"
+
+
+def test_tasks_lists_every_registered_task_with_family_k_budget_and_history(capsys: pytest.CaptureFixture) -> None:
+    from harnesswam.envs.tabletop.tasks import TASKS
+
+    assert main(["tasks", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["format"] == "harnesswam.tasks/v1" and doc["stats"] is False and doc["summary"] is None
+    assert [r["id"] for r in doc["tasks"]] == list(TASKS)
+    for row in doc["tasks"]:
+        task = TASKS[row["id"]]
+        stages = task.sample(np.random.default_rng(0)).stages
+        assert (row["family"], row["budget"], row["k_min"], row["k_max"]) == (
+            task.family,
+            task.step_budget,
+            len(stages),
+            len(stages),
+        )
+        assert row["history_fraction"] == pytest.approx(sum(s.history for s in stages) / len(stages))
+        assert "reference_steps" not in row, "the fast path runs no episode"
+    assert main(["tasks", "--family", "counting"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["id", "family", "K", "budget", "history"]
+    assert [ln.split()[0] for ln in lines[1:-1]] == [t.id for t in TASKS.values() if t.family == "counting"]
+    assert main(["tasks", "--family", "juggling"]) == 2
+    assert main(["tasks", "--stats", "--samples", "0"]) == 2
+    assert "at least 1" in capsys.readouterr().err
+
+
+def test_tasks_stats_measures_history_over_samples_and_the_budget_against_reference_episodes(
+    capsys: pytest.CaptureFixture,
+) -> None:
+    from harnesswam.envs.tabletop.rollout import run_episode
+
+    assert main(["tasks", "--tasks", TASK, "--stats", "--samples", "6", "--seeds", "2", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    (row,) = doc["tasks"]
+    insts = [get_task(TASK).sample(np.random.default_rng(s)) for s in range(6)]
+    assert row["stages"] == sum(len(i.stages) for i in insts)
+    assert row["history_stages"] == sum(st.history for i in insts for st in i.stages)
+    steps = [run_episode(TASK, s).steps for s in range(2)]
+    assert row["reference_steps"] == steps and row["reference_complete"] is True
+    assert row["budget_ratio"] == pytest.approx(get_task(TASK).step_budget / max(steps))
+    assert doc["summary"]["budget_ratio_min"] == doc["summary"]["budget_ratio_max"] == row["budget_ratio"]
+    assert main(["tasks", "--tasks", TASK, "--stats", "--samples", "6", "--seeds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "over 6 samples of each of 1 tasks" in out and f"{row['budget_ratio']:.2f}x" in out

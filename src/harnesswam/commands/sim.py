@@ -26,6 +26,9 @@ def register(app: typer.Typer) -> None:
     app.command("record", help="Write an mp4 of one reference episode (agent view, optionally with the wrist view).")(
         record
     )
+    app.command("tasks", help="List the tabletop tasks; --stats measures history dependence and step budgets.")(
+        tasks_command
+    )
 
 
 def select_tasks(tasks: str | None, family: str | None) -> list[str]:
@@ -211,3 +214,90 @@ def _render_episode(
         return steps + 1, tuple(zip(names, env.subtask_status(), strict=True))
     finally:
         env.close()
+
+
+TASKS_FORMAT = "harnesswam.tasks/v1"
+
+
+def tasks_command(
+    family: Annotated[str | None, typer.Option("--family", help="Only the tasks of one family.")] = None,
+    tasks: Annotated[str | None, typer.Option("--tasks", help="Comma-separated task ids.")] = None,
+    stats: Annotated[bool, typer.Option("--stats", help="Measure over samples and reference episodes.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+    samples: Annotated[int, typer.Option("--samples", help="--stats: sampled episodes per task (seeds 0..S-1).")] = 40,
+    seeds: Annotated[int, typer.Option("--seeds", help="--stats: reference episodes per task (seeds 0..N-1).")] = 5,
+) -> None:
+    """List tasks (id, family, K, budget, history-dependent fraction of seed 0); with --stats, measure them."""
+    import json
+
+    if samples < 1 or seeds < 1:
+        raise UserError(f"--samples and --seeds must be at least 1, got {samples} and {seeds}")
+    ids = select_tasks(tasks, family)
+    n_samples, n_seeds = (samples, seeds) if stats else (1, 0)
+    rows = [task_row(t, samples=n_samples, seeds=n_seeds) for t in ids]
+    summary = stats_summary(rows) if stats else None
+    if json_out:
+        doc = {"format": TASKS_FORMAT, "stats": stats, "samples": n_samples, "seeds": n_seeds, "tasks": rows,
+               "summary": summary}  # fmt: skip
+        print(json.dumps(doc, indent=2))
+        return
+    print(_tasks_table(rows, stats))
+    if summary is None:
+        print("K and history-dependent fraction of each task's seed-0 episode; --stats measures over samples")
+    else:
+        print(
+            f"history-dependent stages: {100 * summary['history_fraction']:.1f} % ({summary['history_stages']} of "
+            f"{summary['stages']} stages over {samples} samples of each of {len(rows)} tasks)"
+        )
+        print(
+            f"step budget / longest reference episode (seeds 0-{seeds - 1}, failures off, render off): "
+            f"{summary['budget_ratio_min']:.2f}-{summary['budget_ratio_max']:.2f}x; every reference episode "
+            f"complete: {'yes' if summary['references_complete'] else 'NO'}"
+        )
+
+
+def task_row(task_id: str, *, samples: int, seeds: int) -> dict[str, Any]:
+    """Facts of one task over `samples` sampled episodes (seeds 0..samples-1) and, if `seeds` > 0, the control-step
+    length of its reference episode on seeds 0..seeds-1 (scripted executor, failures off, render off)."""
+    from harnesswam.envs.tabletop.tasks import get_task
+
+    task = get_task(task_id)
+    ks, history = [], 0
+    for seed in range(samples):
+        stages = task.sample(np.random.default_rng(seed)).stages
+        ks.append(len(stages))
+        history += sum(bool(st.history) for st in stages)
+    row: dict[str, Any] = {"id": task.id, "family": task.family, "budget": task.step_budget, "k_min": min(ks),
+                           "k_max": max(ks), "stages": sum(ks), "history_stages": history,
+                           "history_fraction": history / sum(ks)}  # fmt: skip
+    if seeds > 0:
+        from harnesswam.envs.tabletop.rollout import run_episode
+
+        results = [run_episode(task.id, seed) for seed in range(seeds)]
+        longest = max(r.steps for r in results)
+        row |= {"reference_steps": [r.steps for r in results], "reference_complete": all(r.success for r in results),
+                "longest_reference": longest, "budget_ratio": task.step_budget / longest}  # fmt: skip
+    return row
+
+
+def stats_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Stage-weighted history fraction over every row, and the range of budget ratios."""
+    stages, history = sum(r["stages"] for r in rows), sum(r["history_stages"] for r in rows)
+    ratios = [r["budget_ratio"] for r in rows]
+    return {"stages": stages, "history_stages": history, "history_fraction": history / stages,
+            "budget_ratio_min": min(ratios), "budget_ratio_max": max(ratios),
+            "references_complete": all(r["reference_complete"] for r in rows)}  # fmt: skip
+
+
+def _tasks_table(rows: list[dict[str, Any]], stats: bool) -> str:
+    head = ["id", "family", "K", "budget", "history"] + (["longest ref", "budget/ref"] if stats else [])
+    body = []
+    for r in rows:
+        k = str(r["k_min"]) if r["k_min"] == r["k_max"] else f"{r['k_min']}-{r['k_max']}"
+        cells = [r["id"], r["family"], k, str(r["budget"]), f"{100 * r['history_fraction']:.0f} %"]
+        if stats:
+            cells += [str(r["longest_reference"]), f"{r['budget_ratio']:.2f}x"]
+        body.append(cells)
+    widths = [max(len(c) for c in col) for col in zip(head, *body, strict=True)]
+    lines = ("  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True)).rstrip() for cells in [head, *body])
+    return "\n".join(lines)
