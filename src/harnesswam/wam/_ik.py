@@ -51,8 +51,13 @@ class ArmIK:
         self._mj.mju_mat2Quat(quat, self._data.site_xmat[self._site])
         return self._data.site_xpos[self._site].copy(), quat
 
-    def solve(self, q_start: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray = np.array(DOWN_QUAT),
-              iterations: int | None = None) -> np.ndarray:
+    def solve(
+        self,
+        q_start: np.ndarray,
+        target_pos: np.ndarray,
+        target_quat: np.ndarray = np.array(DOWN_QUAT),
+        iterations: int | None = None,
+    ) -> np.ndarray:
         """A joint vector near `q_start` that moves the tool toward the target pose (a few DLS steps)."""
         mj, cfg = self._mj, self._cfg
         q = np.array(q_start, dtype=float)

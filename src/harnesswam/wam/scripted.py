@@ -119,8 +119,14 @@ class _EnvWorld:
 class ScriptedExecutor:
     """Oracle scripted skills behind the WAM protocol (see the module docstring)."""
 
-    def __init__(self, env: Any, profile: CapabilityProfile | None = None, failures: FailureConfig | None = None,
-                 seed: int = 0, horizon: int = DEFAULT_HORIZON) -> None:
+    def __init__(
+        self,
+        env: Any,
+        profile: CapabilityProfile | None = None,
+        failures: FailureConfig | None = None,
+        seed: int = 0,
+        horizon: int = DEFAULT_HORIZON,
+    ) -> None:
         if horizon <= 0:
             raise ValueError(f"horizon must be positive, got {horizon}")
         self._env = env
@@ -139,8 +145,14 @@ class ScriptedExecutor:
     @property
     def metadata(self) -> dict[str, Any]:
         """Backend facts."""
-        return {"name": "scripted-tabletop", "oracle": True, "action_horizon": self._horizon,
-                "action_dim": len(S.ARM_JOINTS) + 1, "camera_keys": ("agent", "wrist"), "control_hz": 20}
+        return {
+            "name": "scripted-tabletop",
+            "oracle": True,
+            "action_horizon": self._horizon,
+            "action_dim": len(S.ARM_JOINTS) + 1,
+            "camera_keys": ("agent", "wrist"),
+            "control_hz": 20,
+        }
 
     # ----- protocol ------------------------------------------------------------------------------------------
     def reset(self, prompt: str) -> None:

@@ -96,8 +96,9 @@ class SceneTask:
     plan: dict = field(default_factory=lambda: {"format": "harnesswam.plan/v1", "nodes": []})
 
     def sample(self, rng: np.random.Generator) -> TaskInstance:
-        return TaskInstance(scene=self.scene_fn(rng), instruction=self.instruction, stages=self.stages_fn(),
-                            reference_plan=self.plan)
+        return TaskInstance(
+            scene=self.scene_fn(rng), instruction=self.instruction, stages=self.stages_fn(), reference_plan=self.plan
+        )
 
 
 @pytest.fixture

@@ -73,8 +73,16 @@ def test_unknown_task_id_suggests_the_nearest() -> None:
 
 
 def _fingerprint(inst: TaskInstance) -> str:
-    return json.dumps([dataclasses.asdict(inst.scene), inst.instruction, inst.reference_plan,
-                       [s.name for s in inst.stages], {k: str(v) for k, v in inst.params.items()}], sort_keys=True)
+    return json.dumps(
+        [
+            dataclasses.asdict(inst.scene),
+            inst.instruction,
+            inst.reference_plan,
+            [s.name for s in inst.stages],
+            {k: str(v) for k, v in inst.params.items()},
+        ],
+        sort_keys=True,
+    )
 
 
 @pytest.mark.parametrize("task_id", TASK_IDS)
@@ -160,8 +168,9 @@ class SymbolicWorld:
     def state(self) -> SymbolicState:
         self.step += 1
         pos = {o: (0.5, 0.0, 0.8) for o in self.loc}
-        return SymbolicState(self.step, pos, dict(self.loc), dict(self.drawers), self.presses, self.holding,
-                             0.0 if self.holding else 1.0)
+        return SymbolicState(
+            self.step, pos, dict(self.loc), dict(self.drawers), self.presses, self.holding, 0.0 if self.holding else 1.0
+        )
 
     def run(self, op: str, args: dict[str, str]) -> Iterator[SymbolicState]:
         yield self.state()
@@ -228,11 +237,19 @@ def test_history_dependent_stages_are_the_majority() -> None:
 def test_sequence_first_back_rejects_returning_the_wrong_object() -> None:
     inst = sample("tabletop/sequence-first-back-v0", 0)
     x, y = inst.params["first"], next(o.id for o in inst.scene.objects if o.inside == "plate")
-    wrong = [{"id": f"m{i}", "op": op, "args": args, "deps": [f"m{i - 1}"] if i else [], "kind": "motor"}
-             for i, (op, args) in enumerate([
-                 ("pick", {"object": x}), ("place", {"object": x, "relation": "in", "target": "bin"}),
-                 ("pick", {"object": y}), ("place", {"object": y, "relation": "in", "target": "bin"}),
-                 ("pick", {"object": y}), ("place", {"object": y, "relation": "in", "target": "bowl"})])]
+    wrong = [
+        {"id": f"m{i}", "op": op, "args": args, "deps": [f"m{i - 1}"] if i else [], "kind": "motor"}
+        for i, (op, args) in enumerate(
+            [
+                ("pick", {"object": x}),
+                ("place", {"object": x, "relation": "in", "target": "bin"}),
+                ("pick", {"object": y}),
+                ("place", {"object": y, "relation": "in", "target": "bin"}),
+                ("pick", {"object": y}),
+                ("place", {"object": y, "relation": "in", "target": "bowl"}),
+            ]
+        )
+    ]
     assert _run_plan(inst, wrong) == (True, True, False)
 
 
@@ -247,11 +264,23 @@ def test_counting_press_overshoot_fails() -> None:
 # ---- stage predicates on hand-built state sequences -----------------------------------------------------------
 
 
-def _state(step: int = 0, loc: dict[str, str] | None = None, presses: int = 0, holding: str | None = None,
-           opening: dict[str, float] | None = None) -> SymbolicState:
+def _state(
+    step: int = 0,
+    loc: dict[str, str] | None = None,
+    presses: int = 0,
+    holding: str | None = None,
+    opening: dict[str, float] | None = None,
+) -> SymbolicState:
     loc = loc or {"red_cube": "table"}
-    return SymbolicState(step, dict.fromkeys(loc, (0.5, 0.0, 0.8)), loc,
-                         {d: (opening or {}).get(d, 0.0) for d in DRAWERS}, presses, holding, 1.0)
+    return SymbolicState(
+        step,
+        dict.fromkeys(loc, (0.5, 0.0, 0.8)),
+        loc,
+        {d: (opening or {}).get(d, 0.0) for d in DRAWERS},
+        presses,
+        holding,
+        1.0,
+    )
 
 
 def _feed(stage: Any, states: Sequence[SymbolicState]) -> list[bool]:
@@ -268,8 +297,13 @@ def test_exactly_n_presses_is_judged_at_the_end() -> None:
 
 def test_reach_latches_and_respects_its_gate() -> None:
     in_bowl = Reach("in bowl", At("red_cube", "bowl"), history=False)
-    states = [_state(0), _state(1, {"red_cube": "gripper"}, holding="red_cube"), _state(2, {"red_cube": "bowl"}),
-              _state(3, {"red_cube": "gripper"}, holding="red_cube"), _state(4, {"red_cube": "table"})]
+    states = [
+        _state(0),
+        _state(1, {"red_cube": "gripper"}, holding="red_cube"),
+        _state(2, {"red_cube": "bowl"}),
+        _state(3, {"red_cube": "gripper"}, holding="red_cube"),
+        _state(4, {"red_cube": "table"}),
+    ]
     assert _feed(in_bowl, states) == [False, False, True, True, True]
     gate = Reach("first", At("red_cube", "plate"), history=False)
     gated = Reach("then bowl", At("red_cube", "bowl"), history=True, after=gate)
@@ -297,8 +331,9 @@ def test_count_arrivals_counts_round_trips_not_steps() -> None:
     twice = CountArrivals("twice into the bowl", "red_cube", "bowl", 2, history=True)
     locs = ["plate", "gripper", "bowl", "bowl", "bowl", "gripper", "bowl", "gripper", "plate", "gripper", "bowl"]
     held = {"gripper"}
-    values = _feed(twice, [_state(i, {"red_cube": loc}, holding="red_cube" if loc in held else None)
-                           for i, loc in enumerate(locs)])
+    values = _feed(
+        twice, [_state(i, {"red_cube": loc}, holding="red_cube" if loc in held else None) for i, loc in enumerate(locs)]
+    )
     # lifting it out of the bowl and setting it back is no new arrival; the trip via the plate is
     assert values == [False] * 10 + [True]
 

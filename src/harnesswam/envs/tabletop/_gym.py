@@ -23,8 +23,9 @@ class TabletopGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012 (gymnasium's convention)
 
-    def __init__(self, task: str | TaskDef, image_size: int = 256, render_mode: str | None = None,
-                 render: bool = True) -> None:
+    def __init__(
+        self, task: str | TaskDef, image_size: int = 256, render_mode: str | None = None, render: bool = True
+    ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -36,15 +37,20 @@ class TabletopGymEnv(gymnasium.Env):
             "q": spaces.Box(-np.pi, np.pi, shape=(N_JOINTS,), dtype=np.float64),
             "u": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float64),
         })  # fmt: skip
-        self.action_space = spaces.Box(np.append(JOINT_LO, 0.0), np.append(JOINT_HI, 1.0), shape=(ACTION_DIM,),
-                                       dtype=np.float64)
+        self.action_space = spaces.Box(
+            np.append(JOINT_LO, 0.0), np.append(JOINT_HI, 1.0), shape=(ACTION_DIM,), dtype=np.float64
+        )
         self._last: Observation | None = None
 
     @staticmethod
     def _to_dict(obs: Observation) -> dict[str, np.ndarray]:
         # fresh arrays on every call (render=False frames are one shared read-only array); joints stay in +-2.9 rad
-        return {"agent": obs.agent_rgb.copy(), "wrist": obs.wrist_rgb.copy(), "q": np.clip(obs.q, -np.pi, np.pi),
-                "u": np.array([obs.u], dtype=np.float64)}
+        return {
+            "agent": obs.agent_rgb.copy(),
+            "wrist": obs.wrist_rgb.copy(),
+            "q": np.clip(obs.q, -np.pi, np.pi),
+            "u": np.array([obs.u], dtype=np.float64),
+        }
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)

@@ -149,8 +149,12 @@ class PlanBuilder:
 
     def place(self, obj: str, target: str) -> PlanBuilder:
         rel = relation(target)
-        return self._add("place", {"object": obj, "relation": rel, "target": target},
-                         pre=[f"holding({obj})"], eff=[f"{rel}({obj}, {target})"])
+        return self._add(
+            "place",
+            {"object": obj, "relation": rel, "target": target},
+            pre=[f"holding({obj})"],
+            eff=[f"{rel}({obj}, {target})"],
+        )
 
     def move(self, obj: str, target: str) -> PlanBuilder:
         """pick then place."""
@@ -187,5 +191,6 @@ def estimated_steps(plan: Mapping[str, Any]) -> int:
 
 def instance(layout: Layout, text: str, stages: Sequence[Stage], plan: PlanBuilder, **params: Any) -> TaskInstance:
     """Freeze a sampled episode."""
-    return TaskInstance(scene=layout.scene(), instruction=text, stages=tuple(stages),
-                        reference_plan=plan.build(text), params=params)
+    return TaskInstance(
+        scene=layout.scene(), instruction=text, stages=tuple(stages), reference_plan=plan.build(text), params=params
+    )

@@ -32,9 +32,10 @@ def _press(rng: np.random.Generator) -> TaskInstance:
     x = lay.new_object()
     lay.new_object()
     text = phrase(lay, _PRESS, n=times(n), x=x)
-    stages = [Hold(f"the button was pressed exactly {n} times", Presses(n), history=True),
-              Arrive(f"the {display_name(x)} went into the bowl after press {n}", x, "bowl",
-                     when=Presses(n), history=True)]
+    stages = [
+        Hold(f"the button was pressed exactly {n} times", Presses(n), history=True),
+        Arrive(f"the {display_name(x)} went into the bowl after press {n}", x, "bowl", when=Presses(n), history=True),
+    ]
     plan = PlanBuilder().press(n).move(x, "bowl")
     return instance(lay, text, stages, plan, n=n)
 
@@ -52,8 +53,13 @@ def _interleaved(rng: np.random.Generator) -> TaskInstance:
     x = lay.new_object()
     lay.new_object()
     text = phrase(lay, _INTERLEAVED, m=times(m), k=times(k), x=x)
-    placed = Arrive(f"the {display_name(x)} went onto the plate after exactly {m} presses", x, "plate",
-                    when=Presses(m), history=True)
+    placed = Arrive(
+        f"the {display_name(x)} went onto the plate after exactly {m} presses",
+        x,
+        "plate",
+        when=Presses(m),
+        history=True,
+    )
     stages = [placed, Hold(f"the button was pressed {m + k} times in all", Presses(m + k), history=True, after=placed)]
     plan = PlanBuilder().press(m).move(x, "plate").press(k)
     return instance(lay, text, stages, plan, before=m, after=k)
@@ -71,8 +77,12 @@ def _bin_count(rng: np.random.Generator) -> TaskInstance:
     cubes = tuple(lay.new_objects(n + int(rng.integers(1, 3)), shape="cube"))
     lay.new_object(shape="cylinder")
     text = phrase(lay, _BIN_COUNT, n=_NUMBERS[n])
-    stages = [Reach(f"{_NUMBERS[k]} {'cubes are' if k > 1 else 'cube is'} in the bin", CountAt(cubes, "bin", k),
-                    history=k > 1) for k in range(1, n + 1)]
+    stages = [
+        Reach(
+            f"{_NUMBERS[k]} {'cubes are' if k > 1 else 'cube is'} in the bin", CountAt(cubes, "bin", k), history=k > 1
+        )
+        for k in range(1, n + 1)
+    ]
     exact = CountAt(cubes, "bin", n, exact=True)
     stages.append(Hold(f"exactly {_NUMBERS[n]} cubes are in the bin", exact, history=True, after=stages[-1]))
     chosen = lay.shuffled(cubes)[:n]
@@ -97,8 +107,11 @@ def _drawers(rng: np.random.Generator) -> TaskInstance:
     lay.new_objects(2)
     text = phrase(lay, _DRAWERS)
     seen = AllOpened("every drawer has been looked into", history=True)
-    stages = [seen, Hold(f"the button was pressed {len(full)} times", Presses(len(full)), history=True),
-              Hold("all drawers are closed at the end", AllClosed(), history=False, after=seen)]
+    stages = [
+        seen,
+        Hold(f"the button was pressed {len(full)} times", Presses(len(full)), history=True),
+        Hold("all drawers are closed at the end", AllClosed(), history=False, after=seen),
+    ]
     plan = PlanBuilder()
     for d in DRAWERS:
         plan.look_into(d)
@@ -118,10 +131,19 @@ def _cycles(rng: np.random.Generator) -> TaskInstance:
     x = lay.new_object(inside="plate")
     lay.new_objects(2)
     text = phrase(lay, _CYCLES, x=x, n=times(n))
-    stages = [CountArrivals(f"the {display_name(x)} went into the bowl {times(k)}", x, "bowl", k, history=k > 1)
-              for k in range(1, n + 1)]
-    stages.append(Arrive(f"the {display_name(x)} is back on the plate after the last trip", x, "plate",
-                         history=True, after=stages[-1]))
+    stages = [
+        CountArrivals(f"the {display_name(x)} went into the bowl {times(k)}", x, "bowl", k, history=k > 1)
+        for k in range(1, n + 1)
+    ]
+    stages.append(
+        Arrive(
+            f"the {display_name(x)} is back on the plate after the last trip",
+            x,
+            "plate",
+            history=True,
+            after=stages[-1],
+        )
+    )
     plan = PlanBuilder()
     for _ in range(n):
         plan.move(x, "bowl").move(x, "plate")
@@ -135,16 +157,39 @@ _CYCLES = (
 )
 
 TASKS = (
-    TabletopTask("tabletop/counting-press-v0", "counting", 1000,
-                 "press the button exactly N times (N in 2-4), then move an object", _press),
-    TabletopTask("tabletop/counting-press-interleaved-v0", "counting", 1000,
-                 "M presses, an interleaved transfer, K more presses; counts judged at the placement and the end",
-                 _interleaved),
-    TabletopTask("tabletop/counting-bin-v0", "counting", 1000,
-                 "put exactly N cubes (N in 2-3) into the opaque bin out of N+1 or N+2", _bin_count),
-    TabletopTask("tabletop/counting-drawers-v0", "counting", 1500,
-                 "press once per non-empty drawer: explore, remember, count", _drawers),
-    TabletopTask("tabletop/counting-cycles-v0", "counting", 1900,
-                 "carry an object plate -> bowl -> plate N times (N in 2-3); the scene looks the same each round",
-                 _cycles),
+    TabletopTask(
+        "tabletop/counting-press-v0",
+        "counting",
+        1000,
+        "press the button exactly N times (N in 2-4), then move an object",
+        _press,
+    ),
+    TabletopTask(
+        "tabletop/counting-press-interleaved-v0",
+        "counting",
+        1000,
+        "M presses, an interleaved transfer, K more presses; counts judged at the placement and the end",
+        _interleaved,
+    ),
+    TabletopTask(
+        "tabletop/counting-bin-v0",
+        "counting",
+        1000,
+        "put exactly N cubes (N in 2-3) into the opaque bin out of N+1 or N+2",
+        _bin_count,
+    ),
+    TabletopTask(
+        "tabletop/counting-drawers-v0",
+        "counting",
+        1500,
+        "press once per non-empty drawer: explore, remember, count",
+        _drawers,
+    ),
+    TabletopTask(
+        "tabletop/counting-cycles-v0",
+        "counting",
+        1900,
+        "carry an object plate -> bowl -> plate N times (N in 2-3); the scene looks the same each round",
+        _cycles,
+    ),
 )

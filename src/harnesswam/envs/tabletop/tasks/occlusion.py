@@ -58,8 +58,11 @@ class Stash:
         lay.new_object()
         text = phrase(lay, self.templates, a=a, b=b)
         where = lay.pick(DRAWERS) if self.hide == "drawer" else "bin"
-        hidden = Reach(f"the {display_name(a)} is hidden", AtAny(a, DRAWERS if self.hide == "drawer" else ("bin",)),
-                       history=self.hide == "bin")
+        hidden = Reach(
+            f"the {display_name(a)} is hidden",
+            AtAny(a, DRAWERS if self.hide == "drawer" else ("bin",)),
+            history=self.hide == "bin",
+        )
         stages = [hidden]
         plan = PlanBuilder()
         if self.hide == "drawer":
@@ -67,10 +70,18 @@ class Stash:
             stages.append(Reach("the drawer is closed over it", AllClosed(), history=False, after=hidden))
         else:
             plan.move(a, where)
-        other = Reach(f"the {display_name(b)} is {dest_word(self.other_to)}", At(b, self.other_to),
-                      history=False, after=stages[-1])
-        back = Reach(f"the {display_name(a)} is back out, {dest_word(self.back_to)}", At(a, self.back_to),
-                     history=True, after=other)
+        other = Reach(
+            f"the {display_name(b)} is {dest_word(self.other_to)}",
+            At(b, self.other_to),
+            history=False,
+            after=stages[-1],
+        )
+        back = Reach(
+            f"the {display_name(a)} is back out, {dest_word(self.back_to)}",
+            At(a, self.back_to),
+            history=True,
+            after=other,
+        )
         plan.move(b, self.other_to)
         if self.hide == "drawer":
             plan.open(where).move(a, self.back_to).close(where)
@@ -89,8 +100,10 @@ def _empty_drawer(rng: np.random.Generator) -> TaskInstance:
     lay.new_object()
     text = phrase(lay, _EMPTY, x=x)
     inside = Reach(f"the {display_name(x)} is in the empty drawer", At(x, empty), history=True)
-    stages = [inside, Hold("every drawer is closed with it inside", All((At(x, empty), AllClosed())), history=False,
-                         after=inside)]
+    stages = [
+        inside,
+        Hold("every drawer is closed with it inside", All((At(x, empty), AllClosed())), history=False, after=inside),
+    ]
     plan = PlanBuilder()
     for d in DRAWERS[: DRAWERS.index(empty)]:
         plan.look_into(d)
@@ -105,34 +118,71 @@ _EMPTY = (
 )
 
 TASKS = (
-    TabletopTask("tabletop/occlusion-search-v0", "occlusion", 1900,
-                 "find which closed drawer holds the target, close all, then fetch it (Task 4)",
-                 Search(("plate",), (
-                     "look inside every drawer and close them all again, then take the {t0} out and put it on the {d0}",
-                     "check each drawer, shut them, then fetch the {t0} from its drawer and put it on the {d0}",
-                     "find out which drawer holds the {t0}, close all the drawers, then put the {t0} on the {d0}",
-                 ))),
-    TabletopTask("tabletop/occlusion-search-two-v0", "occlusion", 2400,
-                 "two targets in two of three closed drawers: explore, close, fetch both from memory",
-                 Search(("plate", "bowl"), (
-                     "check every drawer and close them again, then put the {t0} on the {d0} and the {t1} in the {d1}",
-                     "look into all drawers and shut them; then the {t0} goes on the {d0} and the {t1} into the {d1}",
-                 ))),
-    TabletopTask("tabletop/occlusion-stash-drawer-v0", "occlusion", 1800,
-                 "hide an object in a drawer of the robot's choice, work elsewhere, then retrieve it",
-                 Stash("drawer", "bowl", "plate", (
-                     "put the {a} in one of the drawers and close it, put the {b} in the bowl, "
-                     "then take the {a} out again and put it on the plate",
-                     "stash the {a} in a drawer and shut it; after putting the {b} into the bowl, "
-                     "get the {a} back and set it on the plate",
-                 ))),
-    TabletopTask("tabletop/occlusion-stash-bin-v0", "occlusion", 1100,
-                 "hide an object in the opaque bin, work elsewhere, then retrieve it",
-                 Stash("bin", "plate", "bowl", (
-                     "put the {a} in the bin, then the {b} on the plate, then take the {a} out of the bin "
-                     "and put it in the bowl",
-                     "drop the {a} into the bin; once the {b} is on the plate, move the {a} from the bin to the bowl",
-                 ))),
-    TabletopTask("tabletop/occlusion-empty-drawer-v0", "occlusion", 1500,
-                 "search the closed drawers for the empty one and store an object there", _empty_drawer),
+    TabletopTask(
+        "tabletop/occlusion-search-v0",
+        "occlusion",
+        1900,
+        "find which closed drawer holds the target, close all, then fetch it (Task 4)",
+        Search(
+            ("plate",),
+            (
+                "look inside every drawer and close them all again, then take the {t0} out and put it on the {d0}",
+                "check each drawer, shut them, then fetch the {t0} from its drawer and put it on the {d0}",
+                "find out which drawer holds the {t0}, close all the drawers, then put the {t0} on the {d0}",
+            ),
+        ),
+    ),
+    TabletopTask(
+        "tabletop/occlusion-search-two-v0",
+        "occlusion",
+        2400,
+        "two targets in two of three closed drawers: explore, close, fetch both from memory",
+        Search(
+            ("plate", "bowl"),
+            (
+                "check every drawer and close them again, then put the {t0} on the {d0} and the {t1} in the {d1}",
+                "look into all drawers and shut them; then the {t0} goes on the {d0} and the {t1} into the {d1}",
+            ),
+        ),
+    ),
+    TabletopTask(
+        "tabletop/occlusion-stash-drawer-v0",
+        "occlusion",
+        1800,
+        "hide an object in a drawer of the robot's choice, work elsewhere, then retrieve it",
+        Stash(
+            "drawer",
+            "bowl",
+            "plate",
+            (
+                "put the {a} in one of the drawers and close it, put the {b} in the bowl, "
+                "then take the {a} out again and put it on the plate",
+                "stash the {a} in a drawer and shut it; after putting the {b} into the bowl, "
+                "get the {a} back and set it on the plate",
+            ),
+        ),
+    ),
+    TabletopTask(
+        "tabletop/occlusion-stash-bin-v0",
+        "occlusion",
+        1100,
+        "hide an object in the opaque bin, work elsewhere, then retrieve it",
+        Stash(
+            "bin",
+            "plate",
+            "bowl",
+            (
+                "put the {a} in the bin, then the {b} on the plate, then take the {a} out of the bin "
+                "and put it in the bowl",
+                "drop the {a} into the bin; once the {b} is on the plate, move the {a} from the bin to the bowl",
+            ),
+        ),
+    ),
+    TabletopTask(
+        "tabletop/occlusion-empty-drawer-v0",
+        "occlusion",
+        1500,
+        "search the closed drawers for the empty one and store an object there",
+        _empty_drawer,
+    ),
 )

@@ -39,10 +39,14 @@ def _reveal(rng: np.random.Generator) -> TaskInstance:
     text = phrase(lay, _REVEAL)
     first = Reach("the first object found is in the bin", At(found[0], "bin"), history=True)
     second = Reach("then the second object found is in the bin", At(found[1], "bin"), history=True, after=first)
-    stages = [first, second,
-              Reach("the first object found is out of the bin, on the plate", At(found[0], "plate"), history=True,
-                    after=second),
-              Hold("all drawers are closed at the end", AllClosed(), history=False, after=second)]
+    stages = [
+        first,
+        second,
+        Reach(
+            "the first object found is out of the bin, on the plate", At(found[0], "plate"), history=True, after=second
+        ),
+        Hold("all drawers are closed at the end", AllClosed(), history=False, after=second),
+    ]
     plan = PlanBuilder()
     for d in DRAWERS:
         plan.open(d).observe(d)
@@ -79,27 +83,58 @@ class Chain:
         plan, stages = PlanBuilder(), []
         for obj, target in zip([*movers, z], targets, strict=True):
             plan.move(obj, target)
-            stages.append(Reach(f"the {display_name(obj)} is {dest_word(target)}", At(obj, target),
-                                history=True, after=stages[-1] if stages else None))
+            stages.append(
+                Reach(
+                    f"the {display_name(obj)} is {dest_word(target)}",
+                    At(obj, target),
+                    history=True,
+                    after=stages[-1] if stages else None,
+                )
+            )
         return instance(lay, text, stages, plan, chain=(*movers, z))
 
 
 TASKS = (
-    TabletopTask("tabletop/sequence-first-back-v0", "sequence", 900,
-                 "two objects into the bin in order, then the first one back to where it came from", _first_back),
-    TabletopTask("tabletop/sequence-reveal-v0", "sequence", 2400,
-                 "objects revealed drawer by drawer go into the bin; the first one found comes back out", _reveal),
-    TabletopTask("tabletop/sequence-refill-v0", "sequence", 700,
-                 "the plate's object into the bin, then a new object where that one was", Chain(("plate",), (
-                     "put the object that is on the plate into the bin, then put the {z} where that object was",
-                     "clear the plate into the bin, then set the {z} where the removed object stood",
-                 ))),
-    TabletopTask("tabletop/sequence-chain-v0", "sequence", 1000,
-                 "a chain of where-it-was references: plate -> bin, bowl -> plate, new -> bowl",
-                 Chain(("plate", "bowl"), (
-                     "move the object on the plate into the bin, then the object in the bowl to where the first one "
-                     "was, then the {z} to where the second one was",
-                     "empty the plate into the bin, move the object in the bowl to where the plate's object was, "
-                     "and finally the {z} to where the bowl's object was",
-                 ))),
+    TabletopTask(
+        "tabletop/sequence-first-back-v0",
+        "sequence",
+        900,
+        "two objects into the bin in order, then the first one back to where it came from",
+        _first_back,
+    ),
+    TabletopTask(
+        "tabletop/sequence-reveal-v0",
+        "sequence",
+        2400,
+        "objects revealed drawer by drawer go into the bin; the first one found comes back out",
+        _reveal,
+    ),
+    TabletopTask(
+        "tabletop/sequence-refill-v0",
+        "sequence",
+        700,
+        "the plate's object into the bin, then a new object where that one was",
+        Chain(
+            ("plate",),
+            (
+                "put the object that is on the plate into the bin, then put the {z} where that object was",
+                "clear the plate into the bin, then set the {z} where the removed object stood",
+            ),
+        ),
+    ),
+    TabletopTask(
+        "tabletop/sequence-chain-v0",
+        "sequence",
+        1000,
+        "a chain of where-it-was references: plate -> bin, bowl -> plate, new -> bowl",
+        Chain(
+            ("plate", "bowl"),
+            (
+                "move the object on the plate into the bin, then the object in the bowl to where the first one "
+                "was, then the {z} to where the second one was",
+                "empty the plate into the bin, move the object in the bowl to where the plate's object was, "
+                "and finally the {z} to where the bowl's object was",
+            ),
+        ),
+    ),
 )

@@ -43,8 +43,11 @@ def _swap(rng: np.random.Generator) -> TaskInstance:
     lay.new_object()
     text = phrase(lay, _SWAP, a=a, b=b)
     off = Reach("the first object is off the plate", Elsewhere(a, "plate"), history=False)
-    stages = [off, Reach("the second object is on the plate", At(b, "plate"), history=False, after=off),
-              Reach("the first object is in the bowl", At(a, "bowl"), history=True)]
+    stages = [
+        off,
+        Reach("the second object is on the plate", At(b, "plate"), history=False, after=off),
+        Reach("the first object is in the bowl", At(a, "bowl"), history=True),
+    ]
     plan = PlanBuilder().move(a, "table").move(b, "plate").move(a, "bowl")
     return instance(lay, text, stages, plan, plate_object=a, bowl_object=b)
 
@@ -55,17 +58,35 @@ def _restore(rng: np.random.Generator) -> TaskInstance:
     lay.new_object()
     text = phrase(lay, _RESTORE, a=a, b=b)
     both = Reach("the second object is in the bin", At(b, "bin"), history=True)
-    stages = [Reach("the first object is in the bin", At(a, "bin"), history=True), both,
-              Reach("the first object is back out, on the plate", At(a, "plate"), history=True, after=both)]
+    stages = [
+        Reach("the first object is in the bin", At(a, "bin"), history=True),
+        both,
+        Reach("the first object is back out, on the plate", At(a, "plate"), history=True, after=both),
+    ]
     plan = PlanBuilder().move(a, "bin").move(b, "bin").move(a, "plate")
     return instance(lay, text, stages, plan, returned=a)
 
 
 TASKS = (
-    TabletopTask("tabletop/transfer-bin-v0", "transfer", 900,
-                 "three objects into the opaque bin; completed transfers are hidden", _bin),
-    TabletopTask("tabletop/transfer-swap-v0", "transfer", 900,
-                 "swap the plate and bowl objects through a buffer spot on the table", _swap),
-    TabletopTask("tabletop/transfer-restore-v0", "transfer", 900,
-                 "two objects into the bin, then the first one back out onto the plate", _restore),
+    TabletopTask(
+        "tabletop/transfer-bin-v0",
+        "transfer",
+        900,
+        "three objects into the opaque bin; completed transfers are hidden",
+        _bin,
+    ),
+    TabletopTask(
+        "tabletop/transfer-swap-v0",
+        "transfer",
+        900,
+        "swap the plate and bowl objects through a buffer spot on the table",
+        _swap,
+    ),
+    TabletopTask(
+        "tabletop/transfer-restore-v0",
+        "transfer",
+        900,
+        "two objects into the bin, then the first one back out onto the plate",
+        _restore,
+    ),
 )
