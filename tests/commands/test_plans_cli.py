@@ -77,7 +77,14 @@ DEEP = "[" * 50_000 + "]" * 50_000
 BAD_PLANS = {
     "not_json": ("{nodes: [", "not valid JSON"),
     "deep": (DEEP, "nested too deeply"),
-    "huge_int": ('{"format": "harnesswam.plan/v1", "nodes": [], "x": ' + "9" * 6000 + "}", "unreadable JSON value"),
+    "huge_int": (
+        '{"format": "harnesswam.plan/v1", "nodes": [], "x": ' + "9" * 6000 + "}",
+        "p.json: an integer with more than 4300 digits at line 1; numbers this long are not allowed",
+    ),
+    "duplicate_key": (
+        '{"format": "harnesswam.plan/v1", "nodes": [{"id": "a", "id": "b", "op": "go_home"}]}',
+        "p.json: nodes[0]: duplicate key 'id'",
+    ),
     "wrong_type": (_plan(_node("n1", "pick", {"object": 7})), "nodes[0].args.object"),
     "missing_field": (
         {"format": "harnesswam.plan/v1", "nodes": [{"id": "n1", "op": "pick", "args": {}, "deps": []}]},
@@ -88,7 +95,10 @@ BAD_PLANS = {
     "cycle": (_plan(_node("a", "go_home", {}, ["b"]), _node("b", "go_home", {}, ["a"])), "cycle"),
     "missing_dep": (_plan(_node("a", "go_home", {}, ["ghost"])), "missing_dependency"),
     "duplicate": (_plan(_node("a", "go_home", {}), _node("a", "go_home", {})), "duplicate_node"),
-    "odd_unicode_id": (_plan(_node("n\u00e9\u200b", "go_home", {})), "nodes[0].id"),
+    "odd_unicode_id": (
+        _plan(_node("n\u00e9\u200b", "go_home", {})),
+        "nodes[0].id: an id is letters, digits and _ . : / -, starting with a letter or digit (got",
+    ),
     "huge_budget": (_plan(_node("n1", "go_home", {}, budget=10**30)), "nodes[0].budget"),
     "float_for_bool": (_plan(_node("n1", "go_home", {}, required=1.0)), "nodes[0].required"),
     "top_level_list": ([1, 2, 3], "<document>"),

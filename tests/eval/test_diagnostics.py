@@ -117,7 +117,12 @@ def test_aggregate_and_markdown(proposed: dict[str, Any], reference: dict[str, A
         (lambda r: r["nodes"][0].update(op="grab"), "not a canonical"),
         (lambda r: r["nodes"][0].update(args={"target": "?d"}), "fully bound"),
         (lambda r: r.update(extra=1), "reference: extra: unknown key"),
-        (lambda r: r["nodes"][0].update(deps=["r9"]), "a cycle"),
+        (
+            lambda r: r["nodes"][0].update(deps=["r9"]),
+            "reference: the dependencies form a cycle at node 'r1': r1 -> r9",
+        ),
+        (lambda r: r["nodes"][1].update(deps=["zz"]), "reference: node 'r2' depends on 'zz', which is no node"),
+        (lambda r: r["nodes"][2].update(id="r1"), "reference: node id 'r1' is used more than once"),
     ],
 )
 def test_a_reference_must_be_canonical(

@@ -71,11 +71,17 @@ def test_load_reports_bad_files(tmp_path: Any) -> None:
     for text, fragment in [
         ("{", "not valid JSON"),
         ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
-        ("1" * 5000, "unreadable JSON value"),
+        (
+            "1" * 5000,
+            r"^.*bad.json: an integer with more than 4300 digits at line 1; numbers this long are not allowed$",
+        ),
+        ('{"a": [{"id": "x", "id": "y"}]}', r"bad.json: a\[0\]: duplicate key 'id'$"),
+        ('{"format": "x", "format": "x"}', r"bad.json: <document>: duplicate key 'format'$"),
     ]:
         bad.write_text(text)
-        with pytest.raises(UserError, match=fragment):
+        with pytest.raises(UserError, match=fragment) as info:
             SceneState.load(bad)
+        assert "set_int_max_str_digits" not in str(info.value)
     bad.write_bytes(b"\xff\xfe{")
     with pytest.raises(UserError, match="not UTF-8"):
         SceneState.load(bad)

@@ -180,3 +180,27 @@ def test_decision_schema_and_validator_agree(doc: dict[str, Any]) -> None:
     if accepted:
         assert Decision.from_json(decision.to_json()) == decision
         assert DECISION.is_valid(decision.to_json())
+
+
+@pytest.mark.parametrize(
+    ("node", "fragment"),
+    [
+        ({"id": "-x"}, "nodes[0].id: an id is letters, digits and _ . : / -, starting with a letter or digit"),
+        ({"op": " "}, "nodes[0].op: must not be empty or only spaces"),
+        ({"args": {"object": " a"}}, "nodes[0].args.object: an argument is an entity mention"),
+        ({"origin": "elsewhere"}, "nodes[0].origin: origin is 'plan', 'expanded:<node id>' or 'repair:<repair kind>'"),
+    ],
+)
+def test_pattern_errors_are_described_in_words(node: dict[str, Any], fragment: str) -> None:
+    from pydantic import ValidationError
+
+    from harnesswam.skills.schema import PlanModel, first_error
+
+    doc = {
+        "format": "harnesswam.plan/v1",
+        "nodes": [{"id": "n1", "op": "go_home", "args": {}, "deps": [], "kind": "motor", **node}],
+    }
+    with pytest.raises(ValidationError) as info:
+        PlanModel.model_validate(doc)
+    message = first_error(info.value)
+    assert message.startswith(fragment) and "(?!" not in message and "pattern" not in message, message

@@ -112,8 +112,9 @@ def check_reference(reference: Any, profile: CapabilityProfile) -> PlanModel:
         ref = PlanModel.model_validate(reference)
     except ValidationError as exc:
         raise UserError(f"reference: {first_error(exc)}") from None
-    if not _graph_ok(ref):
-        raise UserError("reference: duplicate ids, a missing dependency or a cycle")
+    problem = _graph_problem(ref)
+    if problem is not None:
+        raise UserError(f"reference: {problem}")
     for n in ref.nodes:
         if not _node_syntax(n, ref, profile) or any(v.startswith("?") for v in n.args.values()):
             raise UserError(f"reference: node {n.id!r} ({n.op}) is not a canonical, fully bound {n.kind} node")
@@ -165,10 +166,24 @@ def _model(plan: Any) -> PlanModel | None:
 
 
 def _graph_ok(model: PlanModel) -> bool:
-    ids = [n.id for n in model.nodes]
-    if len(set(ids)) != len(ids) or any(d not in set(ids) for n in model.nodes for d in n.deps):
-        return False
-    return find_cycle({n.id: list(n.deps) for n in model.nodes}) is None
+    return _graph_problem(model) is None
+
+
+def _graph_problem(model: PlanModel) -> str | None:
+    """What makes the plan's graph malformed (the first duplicate id, missing dependency or cycle), or None."""
+    seen: set[str] = set()
+    for n in model.nodes:
+        if n.id in seen:
+            return f"node id {n.id!r} is used more than once"
+        seen.add(n.id)
+    for n in model.nodes:
+        missing = next((d for d in n.deps if d not in seen), None)
+        if missing is not None:
+            return f"node {n.id!r} depends on {missing!r}, which is no node"
+    cycle = find_cycle({n.id: list(n.deps) for n in model.nodes})
+    if cycle is not None:
+        return f"the dependencies form a cycle at node {cycle[0]!r}: {' -> '.join(cycle)}"
+    return None
 
 
 def _node_syntax(n: Any, model: PlanModel, profile: CapabilityProfile) -> bool:

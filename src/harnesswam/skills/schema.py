@@ -250,12 +250,26 @@ def first_error(exc: ValidationError) -> str:
         message = "unknown key"
     elif err["type"] == "missing":
         message = "missing required key"
+    elif err["type"] == "string_pattern_mismatch":
+        message = _PATTERN_WORDS.get(str(err.get("ctx", {}).get("pattern")), "not a value allowed here")
     shown = repr(err.get("input"))
     shown = shown if len(shown) <= 60 else shown[:57] + "..."
     detail = "" if err["type"] == "missing" else f" (got {shown})"
     return f"{path or '<document>'}: {message}{detail}"
 
 
+_PATTERN_WORDS: Mapping[str, str] = MappingProxyType(
+    {
+        NodeId.__metadata__[0].pattern: "an id is letters, digits and _ . : / -, starting with a letter or digit",
+        VarName.__metadata__[0].pattern: "a variable name is letters, digits and _, not starting with a digit",
+        EntityId.__metadata__[
+            0
+        ].pattern: "an entity id or role is lowercase letters, digits and _, starting with a letter",
+        _ARG: "an argument is an entity mention (not starting with a space or '?') or a ?variable (letters, digits, _)",
+        r"\S": "must not be empty or only spaces",
+        _ORIGIN: "origin is 'plan', 'expanded:<node id>' or 'repair:<repair kind>'",
+    }
+)
 _UNION_TAGS = frozenset(
     {
         "bool",
