@@ -17,9 +17,10 @@ from typing import Any
 
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.skills.compiler import compile_plan
+from harnesswam.skills.example_data import examples_dir
 from harnesswam.skills.scene import SceneState
 
-SCENE = Path(__file__).resolve().parents[1] / "examples" / "plans" / "drawer_to_plate.scene.json"
+SCENE = Path(str(examples_dir().joinpath("drawer_to_plate.scene.json")))
 CYCLE: list[tuple[str, str, dict[str, str]]] = [
     ("open", "motor", {"target": "middle_drawer"}),
     ("observe", "cognitive", {"target": "middle_drawer"}),

@@ -9,8 +9,9 @@ from typing import Any
 import pytest
 
 from harnesswam.cli import main
+from harnesswam.skills.example_data import examples_dir
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "plans"
+EXAMPLES = Path(str(examples_dir()))  # the shipped package data
 SCENE = EXAMPLES / "drawer_to_plate.scene.json"
 PLAN = EXAMPLES / "drawer_to_plate.json"
 
@@ -196,3 +197,22 @@ def test_diagnose_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["raw"]["executability"] == 0.0
     assert main(["diagnose", str(PLAN), "--reference", str(PLAN), "--scene", str(SCENE)]) == 2
     _one_line_error(capsys, "reference")
+
+
+def test_demo_works_from_an_installed_copy_outside_the_source_tree(tmp_path: Path) -> None:
+    import shutil
+    import subprocess
+    import sys
+
+    import harnesswam
+
+    site = tmp_path / "site"
+    shutil.copytree(Path(harnesswam.__file__).parent, site / "harnesswam", ignore=shutil.ignore_patterns("__pycache__"))
+    code = (
+        f"import sys; sys.path.insert(0, {str(site)!r}); import harnesswam; "
+        f"assert harnesswam.__file__.startswith({str(site)!r}), harnesswam.__file__; "
+        "from harnesswam.cli import main; raise SystemExit(main(['demo', '--example', 'find_the_cube']))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "verdict: EXECUTABLE" in out.stdout

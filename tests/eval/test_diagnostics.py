@@ -11,9 +11,10 @@ import pytest
 
 from harnesswam.eval.diagnostics import STAGES, aggregate, diagnose, normalize_plan, to_markdown
 from harnesswam.skills.compiler import compile_plan
+from harnesswam.skills.example_data import examples_dir
 from harnesswam.skills.scene import SceneState
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "plans"
+EXAMPLES = Path(str(examples_dir()))  # the shipped package data
 
 
 @pytest.fixture

@@ -9,9 +9,10 @@ from typing import Any
 
 import pytest
 
+from harnesswam.skills.example_data import examples_dir
 from harnesswam.skills.scene import SceneState
 
-EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "plans"
+EXAMPLES = Path(str(examples_dir()))  # the shipped package data
 
 
 @pytest.fixture

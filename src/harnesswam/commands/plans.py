@@ -11,7 +11,6 @@ import typer
 from harnesswam.errors import UserError
 
 EXIT_INFEASIBLE = 3
-EXAMPLES_DIR = Path(__file__).resolve().parents[3] / "examples" / "plans"
 
 
 def register(app: typer.Typer) -> None:
@@ -56,15 +55,16 @@ def schema_command(name: Annotated[str, typer.Argument(help="plan | scene | comp
 
 
 def demo_command(
-    example: Annotated[str, typer.Option("--example", help="name of a plan in examples/plans/")] = "drawer_to_plate",
+    example: Annotated[str, typer.Option("--example", help="name of a shipped example plan")] = "drawer_to_plate",
 ) -> None:
-    """Compile `examples/plans/<example>.json` against `<example>.scene.json`: a summary, then the JSON."""
+    """Compile the shipped example `<example>` against its scene: a summary, then the JSON."""
     from harnesswam.skills.compiler import compile_plan
-    from harnesswam.skills.scene import SceneState, read_json
+    from harnesswam.skills.example_data import load_example
+    from harnesswam.skills.scene import SceneState
 
-    plan_path, scene_path = _example_paths(example)
-    plan = read_json(plan_path, "plan")
-    result = compile_plan(plan, SceneState.load(scene_path))
+    plan = load_example(example, "plan")
+    scene = SceneState.from_json(load_example(example, "scene"), source=f"example {example} (scene)")
+    result = compile_plan(plan, scene)
     print(f"instruction: {plan.get('instruction', '')}")
     print(f"raw plan: {len(plan.get('nodes', []))} node(s), ops {[n.get('op') for n in plan.get('nodes', [])]}")
     for line in summary(result):
@@ -110,14 +110,3 @@ def _profile(path: Path | None) -> Any:
     from harnesswam.skills.capabilities import CapabilityProfile
 
     return CapabilityProfile.load(path) if path is not None else CapabilityProfile.scripted_tabletop()
-
-
-def _example_paths(example: str) -> tuple[Path, Path]:
-    base = EXAMPLES_DIR
-    if not base.is_dir():
-        raise UserError(f"the examples directory {base} is missing (run from a source checkout)")
-    plan_path, scene_path = base / f"{example}.json", base / f"{example}.scene.json"
-    if not plan_path.is_file() or not scene_path.is_file():
-        names = sorted(p.stem for p in base.glob("*.json") if p.stem.count(".") == 0)
-        raise UserError(f"no example {example!r} in {base}; available: {names}")
-    return plan_path, scene_path
