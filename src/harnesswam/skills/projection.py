@@ -44,6 +44,7 @@ from harnesswam.skills.world import World
 
 V, R = ViolationCode, RepairKind
 _HOLDING_PREDICATES = frozenset({"holding", "free_gripper"})
+_SCAN = 64  # how many ready nodes (in plan order) the order looks through for one that can run
 _FIXED_PREDICATES = frozenset({"in", "on", "at", "count"})  # facts no repair of the compiler makes true
 
 
@@ -151,12 +152,12 @@ class _Sim:
         if len(heap) == 1:
             return heapq.heappop(heap)[1]
         skipped = []
-        while heap:
+        while heap and len(skipped) < _SCAN:
             item = heapq.heappop(heap)
             if self._runnable(self.works[item[1]]):
                 break
             skipped.append(item)
-        else:
+        else:  # none of the first _SCAN ready nodes can run as it stands
             item = skipped.pop(0)
         for x in skipped:
             heapq.heappush(heap, x)
