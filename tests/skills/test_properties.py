@@ -207,7 +207,7 @@ def test_every_result_validates_against_the_schema_and_compiled_ones_are_fixed_p
 
 
 ORDERS = 6  # random topological orders checked per compiled plan, besides the list order
-VALID = settings(max_examples=130, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+VALID = settings(max_examples=160, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def _report(name: str, seen: Counter[str]) -> None:
