@@ -242,3 +242,11 @@ def test_tasks_stats_measures_history_over_samples_and_the_budget_against_refere
     assert main(["tasks", "--tasks", TASK, "--stats", "--samples", "6", "--seeds", "2"]) == 0
     out = capsys.readouterr().out
     assert "over 6 samples of each of 1 tasks" in out and f"{row['budget_ratio']:.2f}x" in out
+
+
+def test_negative_seed_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["record", "--task", TASK, "--seed", "-1", "--out", str(tmp_path / "x.mp4")]) == 2
+    _one_line_error(capsys, "--seed must be a non-negative integer")
+    assert main(["demos", "--episodes", "1", "--seed", "-3", "--out", str(tmp_path / "ds")]) == 2
+    _one_line_error(capsys, "--seed must be a non-negative integer")
+    assert list(tmp_path.iterdir()) == []

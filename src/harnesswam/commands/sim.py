@@ -47,6 +47,11 @@ def select_tasks(tasks: str | None, family: str | None) -> list[str]:
     return list(TASKS)
 
 
+def _check_seed(seed: int) -> None:
+    if seed < 0:
+        raise UserError(f"--seed must be a non-negative integer, got {seed}")
+
+
 def _check_image_size(size: int) -> None:
     from harnesswam.envs.tabletop.env import MAX_IMAGE_SIZE
 
@@ -76,6 +81,7 @@ def demos(
 
     if episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
+    _check_seed(seed)
     _check_image_size(image_size)
     ids = select_tasks(tasks, family)
     check_output_path(out)
@@ -139,6 +145,7 @@ def record(
     from harnesswam.envs.tabletop.tasks import get_task
 
     task_id = get_task(task).id
+    _check_seed(seed)
     _check_image_size(image_size)
     if out.suffix.lower() != ".mp4":
         raise UserError(f"--out must name an .mp4 file, got {out}")

@@ -197,3 +197,11 @@ def test_every_task_renders_identically_from_the_same_seed_and_differently_from_
 def test_image_size_outside_1_to_1024_is_a_user_error(size: int) -> None:
     with pytest.raises(UserError, match=r"1\.\.1024"):
         TabletopEnv(SceneTask(), image_size=size, render=False)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "3", True])
+def test_reset_rejects_a_seed_that_is_not_a_non_negative_integer(seed) -> None:
+    env = TabletopEnv(SceneTask(), render=False)
+    with pytest.raises(UserError, match="seed must be a non-negative integer"):
+        env.reset(seed)
+    assert env.reset(np.int64(2)).step == 0

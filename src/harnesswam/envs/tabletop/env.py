@@ -99,6 +99,8 @@ class TabletopEnv:
     # ----- episode -------------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> Observation:
         """Sample the episode from `np.random.default_rng(seed)`, build its scene and return step 0."""
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0):
+            raise UserError(f"seed must be a non-negative integer, got {seed!r}")
         rng = np.random.default_rng(seed)
         inst = self._task.sample(rng)
         built = S.build_scene(inst.scene)
