@@ -21,10 +21,10 @@ def register(app: typer.Typer) -> None:
 def train_progress_cmd(
     data: Path = typer.Option(..., "--data", help="LeRobot v3 dataset directory with subtask annotations."),
     out: Path = typer.Option(..., "--out", help="Checkpoint file to write (best validation progress MAE)."),
-    encoder: str = typer.Option("mobilenet", "--encoder", help="Image encoder: cnn, mobilenet or siglip."),
+    encoder: str = typer.Option("cnn", "--encoder", help="Image encoder: cnn, mobilenet or siglip."),
     text: str = typer.Option("minilm", "--text", help="Prompt embedding: minilm or learned."),
-    epochs: int = typer.Option(12, "--epochs", min=1, help="Training epochs."),
-    image_size: int = typer.Option(96, "--image-size", min=16, help="Encoder input resolution (pixels)."),
+    epochs: int = typer.Option(8, "--epochs", min=1, help="Training epochs."),
+    image_size: int = typer.Option(64, "--image-size", min=16, help="Encoder input resolution (pixels)."),
     lr: float = typer.Option(1e-3, "--lr", help="AdamW peak learning rate."),
     seed: int = typer.Option(0, "--seed", help="Seed of the episode split, initialisation and sampling."),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads."),
@@ -51,13 +51,15 @@ def eval_progress_cmd(
     split: str = typer.Option("test", "--split", help="test / val / train (the checkpoint's split) or all."),
     tolerance: int = typer.Option(10, "--tolerance", min=0, help="Steps a completion event may be off the end."),
     threads: int = typer.Option(2, "--threads", min=1, help="torch CPU threads."),
+    cache_dir: Path | None = typer.Option(None, "--cache-dir", help="Encoded frames written by train-progress."),
 ) -> None:
     """Print held-out metrics as JSON."""
     from harnesswam._optional import require
     from harnesswam.progress.evaluate import evaluate_checkpoint
 
     require("torch", "train").set_num_threads(threads)
-    metrics = evaluate_checkpoint(data, ckpt, split=split, tolerance=tolerance, show_progress=True)
+    metrics = evaluate_checkpoint(data, ckpt, split=split, tolerance=tolerance, show_progress=True,
+                                  cache_dir=cache_dir)
     print(json.dumps(metrics.to_json(), indent=2))
 
 

@@ -43,8 +43,8 @@ class EncoderKind(enum.StrEnum):
 class EncoderConfig:
     """How frames are turned into features."""
 
-    kind: EncoderKind = EncoderKind.MOBILENET  # the encoder family
-    image_size: int = 96  # frames are resized to image_size x image_size before encoding
+    kind: EncoderKind = EncoderKind.CNN  # the encoder family (the CNN measured best: docs/progress.md)
+    image_size: int = 64  # frames are resized to image_size x image_size before encoding
     grid: int = 2  # frozen CNN feature maps are average-pooled to grid x grid cells (keeps coarse layout)
     cnn_width: int = 32  # channels of the first layer of the from-scratch CNN (doubles twice)
     siglip_path: str | None = None  # local directory of SigLIP2 weights (transformers format); never downloaded

@@ -11,7 +11,7 @@ import numpy as np
 
 from harnesswam._optional import require
 from harnesswam.errors import UserError
-from harnesswam.progress.checkpoint import load_checkpoint
+from harnesswam.progress.checkpoint import atomic_save, load_checkpoint
 from harnesswam.progress.data import (
     FrameStore,
     LabelConfig,
@@ -26,6 +26,7 @@ from harnesswam.progress.model import ProgressNet
 from harnesswam.types import EventKind
 
 torch = require("torch", "train")
+tqdm = require("tqdm", "train").tqdm
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,24 @@ def store_encoder(model: ProgressNet) -> Callable[[torch.Tensor], torch.Tensor]:
         with torch.no_grad():
             return model.encode_frames(views).to(torch.float16)
     return encode
+
+
+def load_frame_store(ds: object, episodes: list[int], model: ProgressNet, fingerprint: str,
+                     cache: Path | None = None, show_progress: bool = True) -> FrameStore:
+    """Encode the episodes' frames for ``model`` (or reuse ``cache``/<fingerprint>-<encoder>.pt written earlier)."""
+    enc = model.config.encoder
+    path = None if cache is None else cache / f"{fingerprint}-{enc.kind.value}-{enc.image_size}-{enc.grid}.pt"
+    if path is not None and path.is_file():
+        data = torch.load(path, weights_only=True)
+        store = FrameStore(inputs=data["inputs"], offsets={int(k): int(v) for k, v in data["offsets"].items()})
+        if not set(episodes) <= set(store.offsets):
+            raise UserError(f"{path} does not hold every episode needed; delete it to re-encode")
+        return store
+    with tqdm(total=len(episodes), desc="encode frames", unit="ep", disable=not show_progress) as bar:
+        store = build_frame_store(ds, episodes, store_encoder(model), progress=bar.update)
+    if path is not None:
+        atomic_save({"inputs": store.inputs, "offsets": {str(k): v for k, v in store.offsets.items()}}, path)
+    return store
 
 
 def window_features(model: ProgressNet, store: FrameStore, frames: torch.Tensor) -> torch.Tensor:
@@ -176,13 +195,13 @@ def progress_metrics(preds: list[SegmentPrediction], milestones: MilestoneConfig
 
 
 def evaluate_checkpoint(data: Path, ckpt: Path | None, split: str = "test", milestones: MilestoneConfig | None = None,
-                        tolerance: int = 10, show_progress: bool = False) -> ProgressMetrics:
+                        tolerance: int = 10, show_progress: bool = False,
+                        cache_dir: Path | None = None) -> ProgressMetrics:
     """Metrics of a checkpoint on a dataset: its stored held-out split ("test"/"val") or every episode ("all")."""
     loaded = load_checkpoint(ckpt)
     ds, segments = read_segments(Path(data))
     if split in ("test", "val", "train"):
-        stored = loaded.record.get("dataset", {})
-        if stored.get("fingerprint") != segments_fingerprint(segments):
+        if loaded.record.get("dataset", {}).get("fingerprint") != segments_fingerprint(segments):
             raise UserError(f"--split {split}: {data} is not the dataset this checkpoint was trained on; "
                             "use --split all on a separate dataset")
         episodes = set(loaded.record["split"][split])
@@ -201,9 +220,7 @@ def evaluate_checkpoint(data: Path, ckpt: Path | None, split: str = "test", mile
         from harnesswam.progress.text import MiniLMEmbedder
 
         table = torch.cat([table, torch.from_numpy(MiniLMEmbedder().embed(unknown))])
-    tqdm = __import__("tqdm").tqdm
-    with tqdm(total=len(episodes), desc="encode frames", unit="ep", disable=not show_progress) as bar:
-        store = build_frame_store(ds, sorted(episodes), store_encoder(model), progress=bar.update)
+    store = load_frame_store(ds, sorted(episodes), model, segments_fingerprint(segments), cache_dir, show_progress)
     labels = LabelConfig(**loaded.record.get("labels", {}))
     seg_table = SegmentTable(segs, store, vocab, labels, model.config.window, model.config.n_bins)
     return progress_metrics(predict_table(model, seg_table, store, table), milestones, tolerance)

@@ -19,17 +19,16 @@ from harnesswam.progress.data import (
     FrameStore,
     LabelConfig,
     SegmentTable,
-    build_frame_store,
     read_segments,
     split_episodes,
 )
 from harnesswam.progress.encoders import EncoderKind
 from harnesswam.progress.evaluate import (
     ProgressMetrics,
+    load_frame_store,
     predict_table,
     progress_metrics,
     segments_fingerprint,
-    store_encoder,
     text_inputs,
     window_features,
 )
@@ -45,11 +44,11 @@ tqdm = require("tqdm", "train").tqdm
 class TrainConfig:
     """Everything a training run depends on (stored in the checkpoint)."""
 
-    encoder: EncoderKind = EncoderKind.MOBILENET  # image encoder
+    encoder: EncoderKind = EncoderKind.CNN  # image encoder (the from-scratch CNN measured best)
     text: TextKind = TextKind.MINILM  # prompt embedding
-    image_size: int = 96  # encoder input resolution
+    image_size: int = 64  # encoder input resolution
     siglip_path: str | None = None  # local SigLIP2 weights (encoder=siglip only)
-    epochs: int = 12  # passes over the training frames
+    epochs: int = 8  # passes over the training frames
     lr: float = 1e-3  # AdamW peak learning rate (cosine decay after a short warm-up)
     weight_decay: float = 0.05  # AdamW weight decay
     groups: int = 16  # G: segment groups per batch
@@ -83,18 +82,6 @@ def _resume_path(out: Path) -> Path:
     return out.with_name(out.name + ".resume")
 
 
-def _load_store(ds: object, episodes: list[int], model: ProgressNet, cache: Path | None, key: str) -> FrameStore:
-    if cache is not None and (cache / f"{key}.pt").is_file():
-        data = torch.load(cache / f"{key}.pt", weights_only=True)
-        return FrameStore(inputs=data["inputs"], offsets={int(k): int(v) for k, v in data["offsets"].items()})
-    with tqdm(total=len(episodes), desc="encode frames", unit="ep") as bar:
-        store = build_frame_store(ds, episodes, store_encoder(model), progress=bar.update)
-    if cache is not None:
-        atomic_save({"inputs": store.inputs, "offsets": {str(k): v for k, v in store.offsets.items()}},
-                    cache / f"{key}.pt")
-    return store
-
-
 def _set_normalisation(model: ProgressNet, store: FrameStore, train: SegmentTable) -> None:
     if model.trainable_encoder:
         return
@@ -111,11 +98,22 @@ def _lr_at(step: int, total: int, peak: float) -> float:
     return peak * 0.5 * (1.0 + math.cos(math.pi * (step - warm) / max(1, total - warm)))
 
 
-def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = False,
-                   cache_dir: Path | None = None, show_progress: bool = True) -> TrainResult:
-    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``."""
-    t0 = time.time()
-    torch.set_num_threads(config.threads)
+@dataclass
+class _Run:
+    """Everything built before the first step: resolved config, model, encoded frames, split tables."""
+
+    config: TrainConfig
+    model: ProgressNet
+    text_table: torch.Tensor | None
+    store: FrameStore
+    train: SegmentTable
+    val: SegmentTable
+    split: dict[str, list[int]]
+    fingerprint: str
+    n_segments: int
+
+
+def _prepare(data: Path, config: TrainConfig, cache_dir: Path | None) -> _Run:
     ds, segments = read_segments(Path(data))
     episodes = sorted({s.episode for s in segments})
     split = split_episodes(len(episodes), config.val_fraction, config.test_fraction, config.seed)
@@ -123,70 +121,83 @@ def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = Fa
     vocab = build_vocab([s.prompt for s in segments])
     enc = replace(config.model.encoder, kind=config.encoder, image_size=config.image_size,
                   siglip_path=config.siglip_path)
-    mcfg = replace(config.model, encoder=enc, text=config.text, vocab=vocab)
-    config = replace(config, model=mcfg)
+    config = replace(config, model=replace(config.model, encoder=enc, text=config.text, vocab=vocab))
     torch.manual_seed(config.seed)
-    model = ProgressNet(mcfg)
+    model = ProgressNet(config.model)
     text_table = torch.from_numpy(MiniLMEmbedder().embed(vocab)) if config.text is TextKind.MINILM else None
     fingerprint = segments_fingerprint(segments)
-    key = f"{fingerprint}-{enc.kind.value}-{enc.image_size}-{enc.grid}"
-    store = _load_store(ds, episodes, model, cache_dir, key)
+    store = load_frame_store(ds, episodes, model, fingerprint, cache_dir)
     tables = {}
     for name, eps in split.items():
         segs = [s for s in segments if s.episode in set(eps)]
         if segs:
-            tables[name] = SegmentTable(segs, store, vocab, config.labels, mcfg.window, mcfg.n_bins)
+            tables[name] = SegmentTable(segs, store, vocab, config.labels, config.model.window, config.model.n_bins)
     if "train" not in tables or "val" not in tables:
         raise UserError(f"{data}: too few episodes with segments to form train and validation splits")
-    train, val = tables["train"], tables["val"]
-    _set_normalisation(model, store, train)
+    _set_normalisation(model, store, tables["train"])
+    return _Run(config, model, text_table, store, tables["train"], tables["val"], split, fingerprint, len(segments))
+
+
+def _train_epoch(run: _Run, opt: Any, rng: np.random.Generator, epoch: int, steps: int, show: bool) -> float:
+    cfg, model = run.config, run.model
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
-    steps_per_epoch = max(1, train.n_frames // (config.groups * config.group_size))
-    total = steps_per_epoch * config.epochs
+    model.train()
+    running = float("nan")
+    bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not show)
+    for i in bar:
+        for g in opt.param_groups:
+            g["lr"] = _lr_at(epoch * steps + i, steps * cfg.epochs, cfg.lr)
+        batch = run.train.sample(rng, cfg.groups, cfg.group_size, cfg.endpoint_prob)
+        out = model(window_features(model, run.store, batch.frames), text_inputs(model, batch.prompts, run.text_table))
+        loss, terms = progress_loss(out, batch.targets, cfg.loss)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        value = float(loss.detach())
+        running = value if i == 0 else 0.95 * running + 0.05 * value
+        bar.set_postfix(loss=f"{running:.3f}", reg=f"{terms['reg']:.3f}", succ=f"{terms['success']:.3f}")
+    return running
+
+
+def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = False,
+                   cache_dir: Path | None = None, show_progress: bool = True) -> TrainResult:
+    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``."""
+    t0 = time.time()
+    torch.set_num_threads(config.threads)
+    run = _prepare(data, config, cache_dir)
+    config, model = run.config, run.model
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=config.lr,
+                            weight_decay=config.weight_decay)
+    steps = max(1, run.train.n_frames // (config.groups * config.group_size))
     rng = np.random.default_rng(config.seed)
-    start_epoch, best, best_epoch, history, best_metrics, best_state = 0, float("inf"), -1, [], {}, None
+    state = {"epoch": 0, "best": float("inf"), "best_epoch": -1, "best_metrics": {}, "best_state": None,
+             "history": []}
     if resume:
-        state = _load_resume(out, fingerprint, config)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        rng.bit_generator.state = state["rng"]
-        start_epoch, best, best_epoch, history = state["epoch"], state["best"], state["best_epoch"], state["history"]
-        best_metrics, best_state = state["best_metrics"], state["best_state"]
-    record = {"labels": asdict(config.labels), "train_config": config.to_json(), "split": split,
-              "dataset": {"root": str(data), "fingerprint": fingerprint, "segments": len(segments)}}
-    for epoch in range(start_epoch, config.epochs):
-        model.train()
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs}", disable=not show_progress)
-        running = None
-        for i in bar:
-            for g in opt.param_groups:
-                g["lr"] = _lr_at(epoch * steps_per_epoch + i, total, config.lr)
-            batch = train.sample(rng, config.groups, config.group_size, config.endpoint_prob)
-            out_b = model(window_features(model, store, batch.frames), text_inputs(model, batch.prompts, text_table))
-            loss, terms = progress_loss(out_b, batch.targets, config.loss)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, 1.0)
-            opt.step()
-            value = float(loss.detach())
-            running = value if running is None else 0.95 * running + 0.05 * value
-            bar.set_postfix(loss=f"{running:.3f}", reg=f"{terms['reg']:.3f}", succ=f"{terms['success']:.3f}")
-        metrics = progress_metrics(predict_table(model, val, store, text_table))
-        history.append({"epoch": epoch + 1, "loss": running, **metrics.to_json()})
+        saved = _load_resume(out, run.fingerprint, config)
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        rng.bit_generator.state = saved["rng"]
+        state = {k: saved[k] for k in state}
+    record = {"labels": asdict(config.labels), "train_config": config.to_json(), "split": run.split,
+              "dataset": {"root": str(data), "fingerprint": run.fingerprint, "segments": run.n_segments}}
+    for epoch in range(state["epoch"], config.epochs):
+        loss = _train_epoch(run, opt, rng, epoch, steps, show_progress)
+        metrics = progress_metrics(predict_table(model, run.val, run.store, run.text_table))
+        state["history"].append({"epoch": epoch + 1, "loss": loss, **metrics.to_json()})
         if show_progress:
             tqdm.write(f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
                        f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}")
-        if metrics.mae < best:
-            best, best_epoch, best_metrics = metrics.mae, epoch + 1, metrics.to_json()
-            best_state = {k: v.detach().clone() for k, v in model.head_state_dict().items()}
-        save_checkpoint(out, model, text_table, state=best_state, **record, metrics={"val": best_metrics},
-                        epoch=best_epoch, history=history)
-        atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": rng.bit_generator.state,
-                     "epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "best_metrics": best_metrics,
-                     "best_state": best_state, "history": history, "fingerprint": fingerprint,
+        if metrics.mae < state["best"]:
+            state.update(best=metrics.mae, best_epoch=epoch + 1, best_metrics=metrics.to_json(),
+                         best_state={k: v.detach().clone() for k, v in model.head_state_dict().items()})
+        state["epoch"] = epoch + 1
+        save_checkpoint(out, model, run.text_table, state=state["best_state"], **record,
+                        metrics={"val": state["best_metrics"]}, epoch=state["best_epoch"], history=state["history"])
+        atomic_save({**state, "model": model.state_dict(), "optimizer": opt.state_dict(),
+                     "rng": rng.bit_generator.state, "fingerprint": run.fingerprint,
                      "train_config": config.to_json()}, _resume_path(out))
-    return TrainResult(checkpoint=out, best_epoch=best_epoch, val=ProgressMetrics(**best_metrics),
+    return TrainResult(checkpoint=out, best_epoch=state["best_epoch"], val=ProgressMetrics(**state["best_metrics"]),
                        seconds=time.time() - t0)
 
 
