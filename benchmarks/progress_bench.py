@@ -3,7 +3,7 @@
 Prints two figures: ``estimate`` encodes all 2 x L frames of the window; ``push`` is the streaming form the
 runtime uses (a rolling feature cache, so only the newest frame pair is encoded per step).
 
-    .venv/bin/python benchmarks/progress_bench.py [--ckpt PATH] [--threads 2] [--iters 200]
+    .venv/bin/python benchmarks/progress_bench.py [--ckpt PATH] [--threads 1] [--iters 200]
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def _median_ms(fn, iters: int, warmup: int = 10) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ckpt", default=None, help="checkpoint (default: the shipped tabletop checkpoint)")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: best on a shared CPU)")
     parser.add_argument("--iters", type=int, default=200, help="timed calls per figure")
     parser.add_argument("--size", type=int, default=256, help="camera image size in pixels")
     args = parser.parse_args()
