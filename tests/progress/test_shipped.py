@@ -1,0 +1,21 @@
+"""The shipped tabletop checkpoint loads, covers the suite's prompts and carries its validation record."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from harnesswam.progress.checkpoint import SHIPPED
+from harnesswam.progress.estimator import ProgressEstimator
+
+
+def test_shipped_checkpoint_loads_and_estimates():
+    assert SHIPPED.is_file() and SHIPPED.stat().st_size <= 20_000_000
+    est = ProgressEstimator.load()
+    assert est.config.window == 5 and est.config.n_views == 2
+    assert {"press the button", "open the top drawer", "pick up the red cube"} <= set(est.config.vocab)
+    assert est.record["metrics"]["val"]["mae"] <= 0.08
+    assert len(est.record["split"]["test"]) > 0
+    frames = np.random.default_rng(0).integers(0, 255, size=(5, 2, 256, 256, 3), dtype=np.uint8)
+    p, c, bins = est.estimate(frames, "open the top drawer")
+    assert 0.0 <= float(p) <= 1.0 and 0.0 <= float(c) <= 1.0 and bins.shape == (10,)
