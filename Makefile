@@ -30,6 +30,7 @@ demo: $(VENV)/.demo-deps
 
 test: $(VENV)/.test-deps
 	$(PY) -m ruff check src tests benchmarks
+	$(PY) -m ruff format --check src tests benchmarks
 	$(PY) -m pytest -q
 
 lint: $(VENV)/.test-deps

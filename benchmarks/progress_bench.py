@@ -51,9 +51,20 @@ def main() -> None:
     est.reset(prompt)
     push_ms = _median_ms(lambda: est.push(obs), args.iters)
     cfg = est.config
-    print(json.dumps({"encoder": cfg.encoder.kind.value, "image_size": cfg.encoder.image_size, "text": cfg.text.value,
-                      "threads": args.threads, "camera_size": args.size, "window": cfg.window,
-                      "estimate_ms_median": round(estimate_ms, 2), "push_ms_median": round(push_ms, 2)}))
+    print(
+        json.dumps(
+            {
+                "encoder": cfg.encoder.kind.value,
+                "image_size": cfg.encoder.image_size,
+                "text": cfg.text.value,
+                "threads": args.threads,
+                "camera_size": args.size,
+                "window": cfg.window,
+                "estimate_ms_median": round(estimate_ms, 2),
+                "push_ms_median": round(push_ms, 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

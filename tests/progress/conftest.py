@@ -12,9 +12,9 @@ def _frame(progress: float, prompt_id: int, wrist: bool) -> np.ndarray:
     img[..., prompt_id] = 60  # background tint per skill
     x = round(progress * (SIZE - 8))
     if wrist:  # the wrist view sees a bar growing with progress
-        img[SIZE - 6:, : 4 + x] = 255
+        img[SIZE - 6 :, : 4 + x] = 255
     else:  # the agent view sees a square moving left to right
-        img[12:20, x:x + 8] = 255
+        img[12:20, x : x + 8] = 255
     return img
 
 
@@ -37,8 +37,9 @@ def write_synthetic(root, episodes: int = 8, seed: int = 0):
                 segments.append(Segment(prompt, t, t + n - 1, "missed_grasp" if failed else "success"))
                 t += n
                 for _ in range(3):
-                    writer.add_frame(_frame(0.0, 2, False), _frame(0.0, 2, True), np.zeros(8, np.float32),
-                                     np.zeros(8, np.float32))
+                    writer.add_frame(
+                        _frame(0.0, 2, False), _frame(0.0, 2, True), np.zeros(8, np.float32), np.zeros(8, np.float32)
+                    )
                     t += 1
             writer.end_episode(segments)
     return root

@@ -60,8 +60,10 @@ def test_table_windows_use_global_frame_indices():
 
 
 def test_sampled_groups_are_consecutive_windows_with_flags():
-    segs = [SkillSegment(0, "pick up the red cube", 0, 29, "success"), SkillSegment(1, "press the button", 0, 19,
-                                                                                    "stall")]
+    segs = [
+        SkillSegment(0, "pick up the red cube", 0, 29, "success"),
+        SkillSegment(1, "press the button", 0, 19, "stall"),
+    ]
     table = _table(segs)
     batch = table.sample(np.random.default_rng(0), groups=64, group_size=8, endpoint_prob=0.5)
     t = batch.targets
@@ -87,5 +89,4 @@ def test_short_segment_groups_clip_at_the_end():
 def test_unknown_prompt_in_table_is_a_user_error():
     store = FrameStore(inputs=torch.zeros(10, 2, 4), offsets={0: 0})
     with pytest.raises(UserError, match="vocabulary"):
-        SegmentTable([SkillSegment(0, "fly away", 0, 3, "success")], store, ["press the button"], LabelConfig(), 5,
-                     10)
+        SegmentTable([SkillSegment(0, "fly away", 0, 3, "success")], store, ["press the button"], LabelConfig(), 5, 10)

@@ -97,9 +97,12 @@ def test_budget_exhausted_fires_once_at_the_budget():
 
 def test_binding_and_condition_changes():
     stream = [(0.2, 0.0)] * 6
-    events = run(stream, initial_bindings={"target_drawer": "top_drawer"},
-                 bindings_at={2: {"target_drawer": "top_drawer"}, 4: {"target_drawer": "middle_drawer"}},
-                 conditions_at={1: {"open(top_drawer)": True}})
+    events = run(
+        stream,
+        initial_bindings={"target_drawer": "top_drawer"},
+        bindings_at={2: {"target_drawer": "top_drawer"}, 4: {"target_drawer": "middle_drawer"}},
+        conditions_at={1: {"open(top_drawer)": True}},
+    )
     changes = [e for e in events if e.kind is EventKind.CONDITION_CHANGE]
     assert [e.step for e in changes] == [2, 5]
     assert "open(top_drawer)" in changes[0].detail

@@ -78,8 +78,9 @@ def test_success_loss_is_weighted_bce():
     assert float(success_loss(confident_right, labels, 1.0)) < 1e-3
     assert float(success_loss(confident_wrong, labels, 1.0)) > 7.0
     one_miss = torch.tensor([[-8.0, -8.0]])  # misses the positive only
-    assert float(success_loss(one_miss, labels, 4.0)) == pytest.approx(4 * float(success_loss(one_miss, labels, 1.0)),
-                                                                       rel=1e-3)
+    assert float(success_loss(one_miss, labels, 4.0)) == pytest.approx(
+        4 * float(success_loss(one_miss, labels, 1.0)), rel=1e-3
+    )
 
 
 def test_monotonicity_penalises_drops_only():
@@ -92,8 +93,14 @@ def test_monotonicity_penalises_drops_only():
 
 
 def _targets(y, c, ordered):
-    return ProgressTargets(progress=y, completion=c, bins=progress_to_bins(y, 10), start=torch.zeros_like(y).bool(),
-                           end=torch.zeros_like(y).bool(), ordered=ordered)
+    return ProgressTargets(
+        progress=y,
+        completion=c,
+        bins=progress_to_bins(y, 10),
+        start=torch.zeros_like(y).bool(),
+        end=torch.zeros_like(y).bool(),
+        ordered=ordered,
+    )
 
 
 def test_progress_loss_weights_each_term():
@@ -101,8 +108,10 @@ def test_progress_loss_weights_each_term():
     targets = _targets(y, torch.tensor([[0.0, 0.0, 0.0, 1.0]]), torch.tensor([True]))
     pred = y.flip(-1).reshape(-1).clone().requires_grad_(True)
     out = ProgressOutput(progress=pred, completion_logit=torch.zeros(4), bin_logits=torch.zeros(4, 10))
-    only = {k: LossConfig(**{f"w_{n}": float(n == k) for n in ("reg", "bin", "rank", "endpoint", "success", "mono")})
-            for k in ("reg", "bin", "rank", "success", "mono")}
+    only = {
+        k: LossConfig(**{f"w_{n}": float(n == k) for n in ("reg", "bin", "rank", "endpoint", "success", "mono")})
+        for k in ("reg", "bin", "rank", "success", "mono")
+    }
     for name, cfg in only.items():
         total, terms = progress_loss(out, targets, cfg)
         assert float(total.detach()) == pytest.approx(terms[name], rel=1e-5), name

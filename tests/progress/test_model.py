@@ -50,8 +50,9 @@ def test_siglip_without_local_weights_is_a_user_error(tmp_path):
 
 def _model(kind=EncoderKind.CNN, text=TextKind.LEARNED, seed=0):
     torch.manual_seed(seed)
-    cfg = ProgressModelConfig(encoder=EncoderConfig(kind=kind, image_size=32), text=text, vocab=VOCAB, d_model=32,
-                              n_heads=2)
+    cfg = ProgressModelConfig(
+        encoder=EncoderConfig(kind=kind, image_size=32), text=text, vocab=VOCAB, d_model=32, n_heads=2
+    )
     return ProgressNet(cfg).eval()
 
 
@@ -90,8 +91,9 @@ def test_checkpoint_roundtrip_reproduces_outputs(tmp_path):
     loaded = load_checkpoint(path)
     x = torch.rand(3, 5, 2, model.encoder.feature_dim)
     with torch.no_grad():
-        assert torch.allclose(model(x, torch.tensor([0, 1, 1])).progress,
-                              loaded.model(x, torch.tensor([0, 1, 1])).progress)
+        assert torch.allclose(
+            model(x, torch.tensor([0, 1, 1])).progress, loaded.model(x, torch.tensor([0, 1, 1])).progress
+        )
     assert loaded.record["metrics"]["val"]["mae"] == 0.1
 
 
@@ -124,7 +126,7 @@ def test_streaming_push_matches_batched_estimate(tmp_path):
     pushed = [est.push(_obs(frames[t], t)) for t in range(9)]
     assert [e.step for e in pushed] == list(range(1, 10))
     for t in (0, 2, 8):
-        window = frames[max(0, t - 4):t + 1]
+        window = frames[max(0, t - 4) : t + 1]
         p, c, bins = est.estimate(window, prompt)
         assert p.shape == () and bins.shape == (10,)
         assert float(p) == pytest.approx(pushed[t].progress, abs=1e-5)

@@ -16,9 +16,18 @@ from harnesswam.progress.model import ProgressModelConfig  # noqa: E402
 from harnesswam.progress.text import TextKind  # noqa: E402
 from harnesswam.progress.train import TrainConfig, train_progress  # noqa: E402
 
-SMALL = TrainConfig(encoder=EncoderKind.CNN, text=TextKind.LEARNED, image_size=32, epochs=12, groups=8, group_size=4,
-                    lr=3e-3, val_fraction=0.25, test_fraction=0.25,
-                    model=ProgressModelConfig(d_model=32, n_heads=2, dropout=0.0))
+SMALL = TrainConfig(
+    encoder=EncoderKind.CNN,
+    text=TextKind.LEARNED,
+    image_size=32,
+    epochs=12,
+    groups=8,
+    group_size=4,
+    lr=3e-3,
+    val_fraction=0.25,
+    test_fraction=0.25,
+    model=ProgressModelConfig(d_model=32, n_heads=2, dropout=0.0),
+)
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +69,20 @@ def test_eval_cli_prints_metrics_and_rejects_bad_input(trained, synthetic_datase
     assert main(["eval-progress", "--data", str(synthetic_dataset), "--ckpt", str(trained.checkpoint)]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert {"mae", "completion_auroc", "false_completion_rate", "event_precision", "event_recall"} <= set(metrics)
-    assert main(["eval-progress", "--data", str(synthetic_dataset), "--ckpt", str(trained.checkpoint),
-                 "--split", "everything"]) == 2
+    assert (
+        main(
+            [
+                "eval-progress",
+                "--data",
+                str(synthetic_dataset),
+                "--ckpt",
+                str(trained.checkpoint),
+                "--split",
+                "everything",
+            ]
+        )
+        == 2
+    )
     assert main(["train-progress", "--data", str(synthetic_dataset), "--out", "/tmp/x.pt", "--encoder", "resnet"]) == 2
     assert "--encoder must be one of" in capsys.readouterr().err
 

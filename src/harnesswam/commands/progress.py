@@ -13,9 +13,11 @@ from harnesswam.errors import UserError
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
     app.command("train-progress", help="Train the progress estimator on a LeRobot v3 dataset with skill segments.")(
-        train_progress_cmd)
+        train_progress_cmd
+    )
     app.command("eval-progress", help="Held-out metrics of a progress checkpoint (MAE, AUROC, milestone events).")(
-        eval_progress_cmd)
+        eval_progress_cmd
+    )
 
 
 def train_progress_cmd(
@@ -37,12 +39,28 @@ def train_progress_cmd(
     from harnesswam.progress.text import TextKind
     from harnesswam.progress.train import TrainConfig, train_progress
 
-    config = TrainConfig(encoder=_enum(EncoderKind, encoder, "--encoder"), text=_enum(TextKind, text, "--text"),
-                         epochs=epochs, image_size=image_size, lr=lr, seed=seed, threads=threads,
-                         siglip_path=None if siglip_path is None else str(siglip_path))
+    config = TrainConfig(
+        encoder=_enum(EncoderKind, encoder, "--encoder"),
+        text=_enum(TextKind, text, "--text"),
+        epochs=epochs,
+        image_size=image_size,
+        lr=lr,
+        seed=seed,
+        threads=threads,
+        siglip_path=None if siglip_path is None else str(siglip_path),
+    )
     result = train_progress(data, out, config, resume=resume, cache_dir=cache_dir)
-    print(json.dumps({"checkpoint": str(result.checkpoint), "best_epoch": result.best_epoch,
-                      "seconds": round(result.seconds, 1), "val": result.val.to_json()}, indent=2))
+    print(
+        json.dumps(
+            {
+                "checkpoint": str(result.checkpoint),
+                "best_epoch": result.best_epoch,
+                "seconds": round(result.seconds, 1),
+                "val": result.val.to_json(),
+            },
+            indent=2,
+        )
+    )
 
 
 def eval_progress_cmd(
@@ -58,8 +76,7 @@ def eval_progress_cmd(
     from harnesswam.progress.evaluate import evaluate_checkpoint
 
     require("torch", "train").set_num_threads(threads)
-    metrics = evaluate_checkpoint(data, ckpt, split=split, tolerance=tolerance, show_progress=True,
-                                  cache_dir=cache_dir)
+    metrics = evaluate_checkpoint(data, ckpt, split=split, tolerance=tolerance, show_progress=True, cache_dir=cache_dir)
     print(json.dumps(metrics.to_json(), indent=2))
 
 

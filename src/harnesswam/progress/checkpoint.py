@@ -42,12 +42,24 @@ def atomic_save(obj: Any, path: Path) -> None:
         raise
 
 
-def save_checkpoint(path: Path, model: ProgressNet, text_table: torch.Tensor | None,
-                    state: dict[str, torch.Tensor] | None = None, **record: Any) -> None:
+def save_checkpoint(
+    path: Path,
+    model: ProgressNet,
+    text_table: torch.Tensor | None,
+    state: dict[str, torch.Tensor] | None = None,
+    **record: Any,
+) -> None:
     """Write a loadable checkpoint atomically (``state``: head weights to store instead of the model's current)."""
-    atomic_save({"format": FORMAT, "model_config": model.config.to_json(),
-                 "state_dict": model.head_state_dict() if state is None else state, "text_table": text_table,
-                 **record}, path)
+    atomic_save(
+        {
+            "format": FORMAT,
+            "model_config": model.config.to_json(),
+            "state_dict": model.head_state_dict() if state is None else state,
+            "text_table": text_table,
+            **record,
+        },
+        path,
+    )
 
 
 def load_checkpoint(path: Path | None = None) -> LoadedCheckpoint:

@@ -52,7 +52,7 @@ def segment_labels(seg: SkillSegment, config: LabelConfig) -> tuple[np.ndarray, 
     tau = np.ones(1, np.float32) if n == 1 else np.arange(n, dtype=np.float32) / np.float32(n - 1)
     completion = np.zeros(n, np.float32)
     if seg.success:
-        completion[max(0, n - config.completion_tail):] = 1.0
+        completion[max(0, n - config.completion_tail) :] = 1.0
         return tau, completion
     return np.minimum(tau, np.float32(config.failed_cap)), completion
 
@@ -69,8 +69,11 @@ def split_episodes(n_episodes: int, val_fraction: float, test_fraction: float, s
     order = np.random.default_rng(seed).permutation(n_episodes).tolist()
     n_val = max(1, round(val_fraction * n_episodes)) if val_fraction > 0 else 0
     n_test = max(1, round(test_fraction * n_episodes)) if test_fraction > 0 else 0
-    return {"val": sorted(order[:n_val]), "test": sorted(order[n_val:n_val + n_test]),
-            "train": sorted(order[n_val + n_test:])}
+    return {
+        "val": sorted(order[:n_val]),
+        "test": sorted(order[n_val : n_val + n_test]),
+        "train": sorted(order[n_val + n_test :]),
+    }
 
 
 def read_segments(root: Path) -> tuple[object, list[SkillSegment]]:
@@ -82,13 +85,18 @@ def read_segments(root: Path) -> tuple[object, list[SkillSegment]]:
     for pos, ep in enumerate(ds.episodes):
         for seg in ep.segments:
             if not 0 <= seg.start <= seg.end < ep.length:
-                raise UserError(f"{root}: episode {ep.index} has a segment {seg.prompt!r} with frames "
-                                f"{seg.start}..{seg.end} outside 0..{ep.length - 1}")
-            segments.append(SkillSegment(pos, canonical_prompt(seg.prompt), int(seg.start), int(seg.end),
-                                         str(seg.outcome)))
+                raise UserError(
+                    f"{root}: episode {ep.index} has a segment {seg.prompt!r} with frames "
+                    f"{seg.start}..{seg.end} outside 0..{ep.length - 1}"
+                )
+            segments.append(
+                SkillSegment(pos, canonical_prompt(seg.prompt), int(seg.start), int(seg.end), str(seg.outcome))
+            )
     if not segments:
-        raise UserError(f"{root}: no skill segments (subtask_names / subtask_start_frames / subtask_end_frames) "
-                        "in meta/episodes; the progress estimator trains on subtask annotations")
+        raise UserError(
+            f"{root}: no skill segments (subtask_names / subtask_start_frames / subtask_end_frames) "
+            "in meta/episodes; the progress estimator trains on subtask annotations"
+        )
     return ds, segments
 
 
@@ -115,9 +123,14 @@ def _video_spans(ds: object, episodes: Sequence[int]) -> list[tuple[int, Path, P
     for pos in episodes:
         row, files, starts = rows[pos], [], []
         for key in (ds.agent_key, ds.wrist_key):
-            files.append(ds.root / str(ds.info.get("video_path", VIDEO_PATH)).format(
-                video_key=key, chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
-                file_index=int(row.get(f"videos/{key}/file_index", 0))))
+            files.append(
+                ds.root
+                / str(ds.info.get("video_path", VIDEO_PATH)).format(
+                    video_key=key,
+                    chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
+                    file_index=int(row.get(f"videos/{key}/file_index", 0)),
+                )
+            )
             starts.append(round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * ds.fps))
         if starts[0] != starts[1]:
             return None
@@ -165,8 +178,13 @@ def iter_episode_views(ds: object, episodes: Sequence[int]):
             r[0].close(), r[1].close()
 
 
-def build_frame_store(ds: object, episodes: Sequence[int], encode: Callable[[torch.Tensor], torch.Tensor],
-                      batch: int = 64, progress: Callable[[int], None] | None = None) -> FrameStore:
+def build_frame_store(
+    ds: object,
+    episodes: Sequence[int],
+    encode: Callable[[torch.Tensor], torch.Tensor],
+    batch: int = 64,
+    progress: Callable[[int], None] | None = None,
+) -> FrameStore:
     """Load each episode's two views and turn every frame into model input with ``encode`` (``(n, V, H, W, 3)``
     uint8 -> stored tensor), in chunks of ``batch`` frames."""
     chunks: list[torch.Tensor] = []
@@ -176,7 +194,7 @@ def build_frame_store(ds: object, episodes: Sequence[int], encode: Callable[[tor
         views = torch.from_numpy(np.stack([agent, wrist], axis=1))  # (T, 2, H, W, 3)
         offsets[pos] = total
         for i in range(0, views.shape[0], batch):
-            chunks.append(encode(views[i:i + batch]))
+            chunks.append(encode(views[i : i + batch]))
         total += views.shape[0]
         if progress is not None:
             progress(1)
@@ -195,8 +213,15 @@ class WindowBatch:
 class SegmentTable:
     """Labels and windows of a list of segments, with per-frame arrays ready for sampling and evaluation."""
 
-    def __init__(self, segments: Sequence[SkillSegment], store: FrameStore, vocab: Sequence[str],
-                 labels: LabelConfig, window: int, n_bins: int) -> None:
+    def __init__(
+        self,
+        segments: Sequence[SkillSegment],
+        store: FrameStore,
+        vocab: Sequence[str],
+        labels: LabelConfig,
+        window: int,
+        n_bins: int,
+    ) -> None:
         if not segments:
             raise UserError("no skill segments in this split")
         index = {p: i for i, p in enumerate(vocab)}
@@ -243,6 +268,12 @@ class SegmentTable:
         lengths = [self.segments[g].length for g, _ in rows]
         start = torch.from_numpy(np.stack([t == 0 for _, t in rows]))
         end = torch.from_numpy(np.stack([(t == n - 1) & s for (_, t), n, s in zip(rows, lengths, succ, strict=True)]))
-        targets = ProgressTargets(progress=y, completion=c, bins=progress_to_bins(y, self.n_bins), start=start,
-                                  end=end, ordered=torch.tensor(succ))
+        targets = ProgressTargets(
+            progress=y,
+            completion=c,
+            bins=progress_to_bins(y, self.n_bins),
+            start=start,
+            end=end,
+            ordered=torch.tensor(succ),
+        )
         return WindowBatch(frames=torch.from_numpy(frames), prompts=torch.from_numpy(prompts), targets=targets)

@@ -27,8 +27,15 @@ MOBILENET_FILE = "weights/mobilenet_v2-b0353104.pth"
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
 # torchvision's MobileNetV2 inverted-residual settings: expansion t, channels c, repeats n, first stride s.
-_MOBILENET_SETTINGS = ((1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1), (6, 160, 3, 2),
-                       (6, 320, 1, 1))
+_MOBILENET_SETTINGS = (
+    (1, 16, 1, 1),
+    (6, 24, 2, 2),
+    (6, 32, 3, 2),
+    (6, 64, 4, 2),
+    (6, 96, 3, 1),
+    (6, 160, 3, 2),
+    (6, 320, 1, 1),
+)
 
 
 class EncoderKind(enum.StrEnum):
@@ -50,13 +57,23 @@ class EncoderConfig:
     siglip_path: str | None = None  # local directory of SigLIP2 weights (transformers format); never downloaded
 
     def to_json(self) -> dict[str, Any]:
-        return {"kind": self.kind.value, "image_size": self.image_size, "grid": self.grid,
-                "cnn_width": self.cnn_width, "siglip_path": self.siglip_path}
+        return {
+            "kind": self.kind.value,
+            "image_size": self.image_size,
+            "grid": self.grid,
+            "cnn_width": self.cnn_width,
+            "siglip_path": self.siglip_path,
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> EncoderConfig:
-        return cls(kind=EncoderKind(data["kind"]), image_size=int(data["image_size"]), grid=int(data["grid"]),
-                   cnn_width=int(data["cnn_width"]), siglip_path=data.get("siglip_path"))
+        return cls(
+            kind=EncoderKind(data["kind"]),
+            image_size=int(data["image_size"]),
+            grid=int(data["grid"]),
+            cnn_width=int(data["cnn_width"]),
+            siglip_path=data.get("siglip_path"),
+        )
 
 
 def to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tensor:
@@ -68,8 +85,12 @@ def to_tensor(frames: np.ndarray | torch.Tensor, size: int) -> torch.Tensor:
         raise UserError(f"frames must be uint8 RGB, got {x.dtype}")
     x = x.permute(0, 3, 1, 2).float().div_(255.0)
     if x.shape[-1] != size or x.shape[-2] != size:
-        x = F.interpolate(x, size=(size, size), mode="area" if x.shape[-1] > size else "bilinear",
-                          **({} if x.shape[-1] > size else {"align_corners": False}))
+        x = F.interpolate(
+            x,
+            size=(size, size),
+            mode="area" if x.shape[-1] > size else "bilinear",
+            **({} if x.shape[-1] > size else {"align_corners": False}),
+        )
     return x
 
 
@@ -97,8 +118,11 @@ class SmallCNN(nn.Module):
 
 
 def _conv_bn(cin: int, cout: int, k: int, stride: int = 1, groups: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, (k - 1) // 2, groups=groups, bias=False),
-                         nn.BatchNorm2d(cout), nn.ReLU6(inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, stride, (k - 1) // 2, groups=groups, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU6(inplace=True),
+    )
 
 
 class _InvertedResidual(nn.Module):
@@ -106,8 +130,11 @@ class _InvertedResidual(nn.Module):
         super().__init__()
         hidden = cin * expand
         layers: list[nn.Module] = [] if expand == 1 else [_conv_bn(cin, hidden, 1)]
-        layers += [_conv_bn(hidden, hidden, 3, stride, groups=hidden), nn.Conv2d(hidden, cout, 1, bias=False),
-                   nn.BatchNorm2d(cout)]
+        layers += [
+            _conv_bn(hidden, hidden, 3, stride, groups=hidden),
+            nn.Conv2d(hidden, cout, 1, bias=False),
+            nn.BatchNorm2d(cout),
+        ]
         self.conv = nn.Sequential(*layers)
         self.residual = stride == 1 and cin == cout
 

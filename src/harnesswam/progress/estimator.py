@@ -55,8 +55,10 @@ class ProgressEstimator:
         if self.model.text_embed is not None:
             unknown = [k for k in keys if k not in self.vocab]
             if unknown:
-                raise UserError(f"prompt(s) {unknown} are not in this checkpoint's vocabulary (learned text "
-                                f"embedding); known prompts: {sorted(self.vocab)}")
+                raise UserError(
+                    f"prompt(s) {unknown} are not in this checkpoint's vocabulary (learned text "
+                    f"embedding); known prompts: {sorted(self.vocab)}"
+                )
             return torch.tensor([self.vocab[k] for k in keys])
         missing = sorted({k for k in keys if k not in self.vocab and k not in self._extra})
         if missing:
@@ -84,8 +86,9 @@ class ProgressEstimator:
         if not 1 <= length <= self.window:
             raise UserError(f"a window holds 1..{self.window} timesteps, got {length}")
         with torch.no_grad():
-            feats = self.model.encode_frames(torch.from_numpy(np.ascontiguousarray(x.reshape(b * length,
-                                                                                          *x.shape[2:]))))
+            feats = self.model.encode_frames(
+                torch.from_numpy(np.ascontiguousarray(x.reshape(b * length, *x.shape[2:])))
+            )
             feats = feats.reshape(b, length, *feats.shape[1:])
             if length < self.window:
                 feats = torch.cat([feats[:, :1].expand(-1, self.window - length, -1, -1), feats], dim=1)
@@ -113,5 +116,9 @@ class ProgressEstimator:
                 self._cache.append(feat)
             out = self.model(torch.stack(list(self._cache))[None], self._text)
         self._steps += 1
-        return ProgressEstimate(progress=float(out.progress[0]), completion=float(out.completion[0]),
-                                bins=tuple(float(v) for v in out.bins[0]), step=self._steps)
+        return ProgressEstimate(
+            progress=float(out.progress[0]),
+            completion=float(out.completion[0]),
+            bins=tuple(float(v) for v in out.bins[0]),
+            step=self._steps,
+        )

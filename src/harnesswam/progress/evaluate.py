@@ -68,6 +68,7 @@ def segments_fingerprint(segments: list[SkillSegment]) -> str:
 
 def store_encoder(model: ProgressNet) -> Callable[[torch.Tensor], torch.Tensor]:
     """Frames ``(n, V, H, W, 3)`` uint8 -> what a FrameStore keeps for this model's encoder."""
+
     def encode(views: torch.Tensor) -> torch.Tensor:
         if model.trainable_encoder:  # resized uint8 frames; the CNN runs on them during training
             n, v = views.shape[:2]
@@ -76,11 +77,18 @@ def store_encoder(model: ProgressNet) -> Callable[[torch.Tensor], torch.Tensor]:
             return x.reshape(n, v, *x.shape[1:])
         with torch.no_grad():
             return model.encode_frames(views).to(torch.float16)
+
     return encode
 
 
-def load_frame_store(ds: object, episodes: list[int], model: ProgressNet, fingerprint: str,
-                     cache: Path | None = None, show_progress: bool = True) -> FrameStore:
+def load_frame_store(
+    ds: object,
+    episodes: list[int],
+    model: ProgressNet,
+    fingerprint: str,
+    cache: Path | None = None,
+    show_progress: bool = True,
+) -> FrameStore:
     """Encode the episodes' frames for ``model`` (or reuse ``cache``/<fingerprint>-<encoder>.pt written earlier)."""
     enc = model.config.encoder
     path = None if cache is None else cache / f"{fingerprint}-{enc.kind.value}-{enc.image_size}-{enc.grid}.pt"
@@ -110,8 +118,9 @@ def text_inputs(model: ProgressNet, prompt_ids: torch.Tensor, text_table: torch.
     return prompt_ids if model.text_embed is not None else text_table[prompt_ids]
 
 
-def predict_table(model: ProgressNet, table: SegmentTable, store: FrameStore, text_table: torch.Tensor | None,
-                  batch: int = 512) -> list[SegmentPrediction]:
+def predict_table(
+    model: ProgressNet, table: SegmentTable, store: FrameStore, text_table: torch.Tensor | None, batch: int = 512
+) -> list[SegmentPrediction]:
     """Run the model over every window of every segment (eval mode, no gradient)."""
     was_training = model.training
     model.eval()
@@ -121,12 +130,15 @@ def predict_table(model: ProgressNet, table: SegmentTable, store: FrameStore, te
             wb = table.segment_batch(i)
             ps, cs = [], []
             for j in range(0, wb.frames.shape[0], batch):
-                out = model(window_features(model, store, wb.frames[j:j + batch]),
-                            text_inputs(model, wb.prompts[j:j + batch], text_table))
+                out = model(
+                    window_features(model, store, wb.frames[j : j + batch]),
+                    text_inputs(model, wb.prompts[j : j + batch], text_table),
+                )
                 ps.append(out.progress.numpy())
                 cs.append(out.completion.numpy())
-            preds.append(SegmentPrediction(seg, np.concatenate(ps), np.concatenate(cs), table.progress[i],
-                                           table.completion[i]))
+            preds.append(
+                SegmentPrediction(seg, np.concatenate(ps), np.concatenate(cs), table.progress[i], table.completion[i])
+            )
     model.train(was_training)
     return preds
 
@@ -145,7 +157,7 @@ def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
         j = i
         while j + 1 < len(scores) and sorted_scores[j + 1] == sorted_scores[i]:
             j += 1
-        ranks[order[i:j + 1]] = (i + j) / 2.0 + 1.0
+        ranks[order[i : j + 1]] = (i + j) / 2.0 + 1.0
         i = j + 1
     return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
 
@@ -168,8 +180,9 @@ def _mae(preds: list[SegmentPrediction]) -> float:
     return float(np.mean(np.concatenate([np.abs(p.progress - p.target) for p in preds])))
 
 
-def progress_metrics(preds: list[SegmentPrediction], milestones: MilestoneConfig | None = None,
-                     tolerance: int = 10) -> ProgressMetrics:
+def progress_metrics(
+    preds: list[SegmentPrediction], milestones: MilestoneConfig | None = None, tolerance: int = 10
+) -> ProgressMetrics:
     """Aggregate the held-out metrics over segment predictions."""
     milestones = milestones or MilestoneConfig()
     succ = [p for p in preds if p.segment.success]
@@ -187,23 +200,36 @@ def progress_metrics(preds: list[SegmentPrediction], milestones: MilestoneConfig
         else:
             n_false += bool(steps)
     return ProgressMetrics(
-        mae=_mae(succ), mae_failed=_mae(fail), completion_auroc=auroc(scores, labels),
+        mae=_mae(succ),
+        mae_failed=_mae(fail),
+        completion_auroc=auroc(scores, labels),
         false_completion_rate=n_false / len(fail) if fail else float("nan"),
         event_precision=n_good_events / n_events if n_events else float("nan"),
         event_recall=hits / len(succ) if succ else float("nan"),
-        n_success=len(succ), n_failed=len(fail), n_frames=int(labels.size))
+        n_success=len(succ),
+        n_failed=len(fail),
+        n_frames=int(labels.size),
+    )
 
 
-def evaluate_checkpoint(data: Path, ckpt: Path | None, split: str = "test", milestones: MilestoneConfig | None = None,
-                        tolerance: int = 10, show_progress: bool = False,
-                        cache_dir: Path | None = None) -> ProgressMetrics:
+def evaluate_checkpoint(
+    data: Path,
+    ckpt: Path | None,
+    split: str = "test",
+    milestones: MilestoneConfig | None = None,
+    tolerance: int = 10,
+    show_progress: bool = False,
+    cache_dir: Path | None = None,
+) -> ProgressMetrics:
     """Metrics of a checkpoint on a dataset: its stored held-out split ("test"/"val") or every episode ("all")."""
     loaded = load_checkpoint(ckpt)
     ds, segments = read_segments(Path(data))
     if split in ("test", "val", "train"):
         if loaded.record.get("dataset", {}).get("fingerprint") != segments_fingerprint(segments):
-            raise UserError(f"--split {split}: {data} is not the dataset this checkpoint was trained on; "
-                            "use --split all on a separate dataset")
+            raise UserError(
+                f"--split {split}: {data} is not the dataset this checkpoint was trained on; "
+                "use --split all on a separate dataset"
+            )
         episodes = set(loaded.record["split"][split])
     elif split == "all":
         episodes = {s.episode for s in segments}

@@ -56,8 +56,13 @@ class MilestoneDetector:
         self.config = config or MilestoneConfig()
         self.reset(node_id=None, budget=None)
 
-    def reset(self, node_id: str | None, budget: int | None, bindings: Mapping[str, str] | None = None,
-              conditions: Mapping[str, bool] | None = None) -> None:
+    def reset(
+        self,
+        node_id: str | None,
+        budget: int | None,
+        bindings: Mapping[str, str] | None = None,
+        conditions: Mapping[str, bool] | None = None,
+    ) -> None:
         """Start watching a node with step budget ``budget`` (None: no budget) and the current bindings/conditions."""
         if budget is not None and budget < 1:
             raise UserError(f"node budget must be a positive number of steps, got {budget}")
@@ -78,8 +83,12 @@ class MilestoneDetector:
         """Estimates seen since the node started."""
         return self._step
 
-    def update(self, estimate: ProgressEstimate, bindings: Mapping[str, str] | None = None,
-               conditions: Mapping[str, bool] | None = None) -> list[Event]:
+    def update(
+        self,
+        estimate: ProgressEstimate,
+        bindings: Mapping[str, str] | None = None,
+        conditions: Mapping[str, bool] | None = None,
+    ) -> list[Event]:
         """Feed one estimate (and optionally the current bindings / watched conditions); return new events."""
         self._step += 1
         p, c = float(estimate.progress), float(estimate.completion)
@@ -101,8 +110,12 @@ class MilestoneDetector:
         if self._streak < cfg.complete_steps:
             return None
         self._armed, self._streak = False, 0
-        return self._event(EventKind.LIKELY_COMPLETE, p, c,
-                           f"p >= {cfg.complete_progress} and c >= {cfg.complete_prob} for {cfg.complete_steps} steps")
+        return self._event(
+            EventKind.LIKELY_COMPLETE,
+            p,
+            c,
+            f"p >= {cfg.complete_progress} and c >= {cfg.complete_prob} for {cfg.complete_steps} steps",
+        )
 
     def _trend(self, p: float, c: float) -> tuple[Event | None, Event | None]:
         cfg = self.config
@@ -115,12 +128,17 @@ class MilestoneDetector:
             gain = max(self._smoothed) - self._smoothed[0]
             if gain < cfg.stall_min_gain:
                 self._last_stall = self._step
-                stall = self._event(EventKind.STALL, p, c,
-                                    f"progress gained {gain:.3f} < {cfg.stall_min_gain} over {cfg.stall_window} steps")
+                stall = self._event(
+                    EventKind.STALL,
+                    p,
+                    c,
+                    f"progress gained {gain:.3f} < {cfg.stall_min_gain} over {cfg.stall_window} steps",
+                )
         self._peak = max(self._peak, s)
         if self._peak - s > cfg.regression_drop:
-            regression = self._event(EventKind.REGRESSION, p, c,
-                                     f"progress fell from {self._peak:.2f} to {s:.2f} (> {cfg.regression_drop})")
+            regression = self._event(
+                EventKind.REGRESSION, p, c, f"progress fell from {self._peak:.2f} to {s:.2f} (> {cfg.regression_drop})"
+            )
             self._peak = s
         return stall, regression
 
@@ -130,19 +148,26 @@ class MilestoneDetector:
         self._budget_fired = True
         return self._event(EventKind.BUDGET_EXHAUSTED, p, c, f"node budget of {self.budget} steps spent")
 
-    def _changes(self, p: float, c: float, bindings: Mapping[str, str] | None,
-                 conditions: Mapping[str, bool] | None) -> list[Event]:
+    def _changes(
+        self, p: float, c: float, bindings: Mapping[str, str] | None, conditions: Mapping[str, bool] | None
+    ) -> list[Event]:
         events = []
         if bindings is not None and dict(bindings) != self._bindings:
             keys = sorted(set(bindings) | set(self._bindings))
-            changed = [f"?{k}: {self._bindings.get(k)} -> {bindings.get(k)}" for k in keys
-                       if bindings.get(k) != self._bindings.get(k)]
+            changed = [
+                f"?{k}: {self._bindings.get(k)} -> {bindings.get(k)}"
+                for k in keys
+                if bindings.get(k) != self._bindings.get(k)
+            ]
             self._bindings = dict(bindings)
             events.append(self._event(EventKind.CONDITION_CHANGE, p, c, "binding changed: " + ", ".join(changed)))
         if conditions is not None and dict(conditions) != self._conditions:
             keys = sorted(set(conditions) | set(self._conditions))
-            changed = [f"{k}: {self._conditions.get(k)} -> {conditions.get(k)}" for k in keys
-                       if conditions.get(k) != self._conditions.get(k)]
+            changed = [
+                f"{k}: {self._conditions.get(k)} -> {conditions.get(k)}"
+                for k in keys
+                if conditions.get(k) != self._conditions.get(k)
+            ]
             self._conditions = dict(conditions)
             events.append(self._event(EventKind.CONDITION_CHANGE, p, c, "condition changed: " + ", ".join(changed)))
         return events

@@ -60,8 +60,9 @@ def bin_loss(bin_logits: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
     return F.cross_entropy(bin_logits.reshape(-1, bin_logits.shape[-1]), bins.reshape(-1))
 
 
-def ranking_loss(pred: torch.Tensor, target: torch.Tensor, ordered: torch.Tensor, margin: float,
-                 min_gap: float) -> torch.Tensor:
+def ranking_loss(
+    pred: torch.Tensor, target: torch.Tensor, ordered: torch.Tensor, margin: float, min_gap: float
+) -> torch.Tensor:
     """L_rank: for every pair i, j in an ordered group with y_j > y_i, hinge on margin * (y_j - y_i) - (p_j - p_i)."""
     dy = target[:, None, :] - target[:, :, None]  # [g, i, j] = y_j - y_i
     dp = pred[:, None, :] - pred[:, :, None]
@@ -94,8 +95,9 @@ def monotonicity_loss(pred: torch.Tensor, ordered: torch.Tensor, tolerance: floa
     return drops[ordered].mean()
 
 
-def progress_loss(out: ProgressOutput, targets: ProgressTargets, config: LossConfig) -> tuple[torch.Tensor,
-                                                                                           dict[str, float]]:
+def progress_loss(
+    out: ProgressOutput, targets: ProgressTargets, config: LossConfig
+) -> tuple[torch.Tensor, dict[str, float]]:
     """Weighted sum of the six terms, and each term's value for logging. ``out`` is flat (G * S)."""
     g, s = targets.progress.shape
     p = out.progress.reshape(g, s)
@@ -104,11 +106,16 @@ def progress_loss(out: ProgressOutput, targets: ProgressTargets, config: LossCon
         "bin": bin_loss(out.bin_logits.reshape(g, s, -1), targets.bins),
         "rank": ranking_loss(p, targets.progress, targets.ordered, config.rank_margin, config.rank_min_gap),
         "endpoint": endpoint_loss(p, targets.start, targets.end),
-        "success": success_loss(out.completion_logit.reshape(g, s), targets.completion,
-                                config.completion_pos_weight),
+        "success": success_loss(out.completion_logit.reshape(g, s), targets.completion, config.completion_pos_weight),
         "mono": monotonicity_loss(p, targets.ordered, config.mono_tolerance),
     }
-    weights = {"reg": config.w_reg, "bin": config.w_bin, "rank": config.w_rank, "endpoint": config.w_endpoint,
-               "success": config.w_success, "mono": config.w_mono}
+    weights = {
+        "reg": config.w_reg,
+        "bin": config.w_bin,
+        "rank": config.w_rank,
+        "endpoint": config.w_endpoint,
+        "success": config.w_success,
+        "mono": config.w_mono,
+    }
     total = sum(weights[k] * v for k, v in terms.items())
     return total, {k: float(v.detach()) for k, v in terms.items()}

@@ -32,16 +32,31 @@ class ProgressModelConfig:
     learned_text_dim: int = 64  # width of the learned prompt embedding
 
     def to_json(self) -> dict[str, Any]:
-        return {"encoder": self.encoder.to_json(), "text": self.text.value, "vocab": list(self.vocab),
-                "window": self.window, "n_views": self.n_views, "d_model": self.d_model, "n_layers": self.n_layers,
-                "n_heads": self.n_heads, "ff_mult": self.ff_mult, "dropout": self.dropout, "n_bins": self.n_bins,
-                "learned_text_dim": self.learned_text_dim}
+        return {
+            "encoder": self.encoder.to_json(),
+            "text": self.text.value,
+            "vocab": list(self.vocab),
+            "window": self.window,
+            "n_views": self.n_views,
+            "d_model": self.d_model,
+            "n_layers": self.n_layers,
+            "n_heads": self.n_heads,
+            "ff_mult": self.ff_mult,
+            "dropout": self.dropout,
+            "n_bins": self.n_bins,
+            "learned_text_dim": self.learned_text_dim,
+        }
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ProgressModelConfig:
         ints = ("window", "n_views", "d_model", "n_layers", "n_heads", "ff_mult", "n_bins", "learned_text_dim")
-        return cls(encoder=EncoderConfig.from_json(data["encoder"]), text=TextKind(data["text"]),
-                   vocab=tuple(data["vocab"]), dropout=float(data["dropout"]), **{k: int(data[k]) for k in ints})
+        return cls(
+            encoder=EncoderConfig.from_json(data["encoder"]),
+            text=TextKind(data["text"]),
+            vocab=tuple(data["vocab"]),
+            dropout=float(data["dropout"]),
+            **{k: int(data[k]) for k in ints},
+        )
 
 
 @dataclass(frozen=True)
@@ -75,8 +90,9 @@ class ProgressNet(nn.Module):
         self.register_buffer("feat_mean", torch.zeros(config.n_views, fdim))
         self.register_buffer("feat_std", torch.ones(config.n_views, fdim))
         self.in_drop = nn.Dropout(config.dropout)
-        self.view_proj = nn.ModuleList(nn.Sequential(nn.Linear(fdim, d), nn.LayerNorm(d), nn.GELU())
-                                       for _ in range(config.n_views))
+        self.view_proj = nn.ModuleList(
+            nn.Sequential(nn.Linear(fdim, d), nn.LayerNorm(d), nn.GELU()) for _ in range(config.n_views)
+        )
         self.fuse = nn.Sequential(nn.Linear(config.n_views * d, d), nn.LayerNorm(d))
         match config.text:
             case TextKind.MINILM:
@@ -93,15 +109,17 @@ class ProgressNet(nn.Module):
         self.text_token = nn.Linear(text_dim, d)
         self.pos = nn.Parameter(torch.zeros(config.window, d))
         nn.init.normal_(self.pos, std=0.02)
-        layer = nn.TransformerEncoderLayer(d, config.n_heads, config.ff_mult * d, config.dropout, activation="gelu",
-                                           batch_first=True, norm_first=True)
+        layer = nn.TransformerEncoderLayer(
+            d, config.n_heads, config.ff_mult * d, config.dropout, activation="gelu", batch_first=True, norm_first=True
+        )
         self.temporal = nn.TransformerEncoder(layer, config.n_layers, enable_nested_tensor=False)
         self.out_norm = nn.LayerNorm(d)
         self.progress_head = nn.Linear(d, 1)
         self.completion_head = nn.Linear(d, 1)
         self.bin_head = nn.Linear(d, config.n_bins)
-        self.register_buffer("causal_mask", nn.Transformer.generate_square_subsequent_mask(config.window),
-                             persistent=False)
+        self.register_buffer(
+            "causal_mask", nn.Transformer.generate_square_subsequent_mask(config.window), persistent=False
+        )
 
     @property
     def trainable_encoder(self) -> bool:
@@ -133,8 +151,11 @@ class ProgressNet(nn.Module):
         gamma, beta = self.film(tv).chunk(2, dim=-1)
         h = h * (1.0 + gamma[:, None]) + beta[:, None] + self.text_token(tv)[:, None] + self.pos[None]
         h = self.out_norm(self.temporal(h, mask=self.causal_mask, is_causal=True)[:, -1])
-        return ProgressOutput(progress=torch.sigmoid(self.progress_head(h)[:, 0]),
-                              completion_logit=self.completion_head(h)[:, 0], bin_logits=self.bin_head(h))
+        return ProgressOutput(
+            progress=torch.sigmoid(self.progress_head(h)[:, 0]),
+            completion_logit=self.completion_head(h)[:, 0],
+            bin_logits=self.bin_head(h),
+        )
 
     def head_state_dict(self) -> dict[str, torch.Tensor]:
         """Parameters to store in a checkpoint: everything except a frozen pretrained encoder."""

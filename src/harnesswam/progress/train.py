@@ -119,8 +119,9 @@ def _prepare(data: Path, config: TrainConfig, cache_dir: Path | None) -> _Run:
     split = split_episodes(len(episodes), config.val_fraction, config.test_fraction, config.seed)
     split = {k: [episodes[i] for i in v] for k, v in split.items()}
     vocab = build_vocab([s.prompt for s in segments])
-    enc = replace(config.model.encoder, kind=config.encoder, image_size=config.image_size,
-                  siglip_path=config.siglip_path)
+    enc = replace(
+        config.model.encoder, kind=config.encoder, image_size=config.image_size, siglip_path=config.siglip_path
+    )
     config = replace(config, model=replace(config.model, encoder=enc, text=config.text, vocab=vocab))
     torch.manual_seed(config.seed)
     model = ProgressNet(config.model)
@@ -160,45 +161,81 @@ def _train_epoch(run: _Run, opt: Any, rng: np.random.Generator, epoch: int, step
     return running
 
 
-def train_progress(data: Path, out: Path, config: TrainConfig, resume: bool = False,
-                   cache_dir: Path | None = None, show_progress: bool = True) -> TrainResult:
+def train_progress(
+    data: Path,
+    out: Path,
+    config: TrainConfig,
+    resume: bool = False,
+    cache_dir: Path | None = None,
+    show_progress: bool = True,
+) -> TrainResult:
     """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``."""
     t0 = time.time()
     torch.set_num_threads(config.threads)
     run = _prepare(data, config, cache_dir)
     config, model = run.config, run.model
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=config.lr,
-                            weight_decay=config.weight_decay)
+    opt = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad], lr=config.lr, weight_decay=config.weight_decay
+    )
     steps = max(1, run.train.n_frames // (config.groups * config.group_size))
     rng = np.random.default_rng(config.seed)
-    state = {"epoch": 0, "best": float("inf"), "best_epoch": -1, "best_metrics": {}, "best_state": None,
-             "history": []}
+    state = {"epoch": 0, "best": float("inf"), "best_epoch": -1, "best_metrics": {}, "best_state": None, "history": []}
     if resume:
         saved = _load_resume(out, run.fingerprint, config)
         model.load_state_dict(saved["model"])
         opt.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = saved["rng"]
         state = {k: saved[k] for k in state}
-    record = {"labels": asdict(config.labels), "train_config": config.to_json(), "split": run.split,
-              "dataset": {"root": str(data), "fingerprint": run.fingerprint, "segments": run.n_segments}}
+    record = {
+        "labels": asdict(config.labels),
+        "train_config": config.to_json(),
+        "split": run.split,
+        "dataset": {"root": str(data), "fingerprint": run.fingerprint, "segments": run.n_segments},
+    }
     for epoch in range(state["epoch"], config.epochs):
         loss = _train_epoch(run, opt, rng, epoch, steps, show_progress)
         metrics = progress_metrics(predict_table(model, run.val, run.store, run.text_table))
         state["history"].append({"epoch": epoch + 1, "loss": loss, **metrics.to_json()})
         if show_progress:
-            tqdm.write(f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
-                       f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}")
+            tqdm.write(
+                f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
+                f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}"
+            )
         if metrics.mae < state["best"]:
-            state.update(best=metrics.mae, best_epoch=epoch + 1, best_metrics=metrics.to_json(),
-                         best_state={k: v.detach().clone() for k, v in model.head_state_dict().items()})
+            state.update(
+                best=metrics.mae,
+                best_epoch=epoch + 1,
+                best_metrics=metrics.to_json(),
+                best_state={k: v.detach().clone() for k, v in model.head_state_dict().items()},
+            )
         state["epoch"] = epoch + 1
-        save_checkpoint(out, model, run.text_table, state=state["best_state"], **record,
-                        metrics={"val": state["best_metrics"]}, epoch=state["best_epoch"], history=state["history"])
-        atomic_save({**state, "model": model.state_dict(), "optimizer": opt.state_dict(),
-                     "rng": rng.bit_generator.state, "fingerprint": run.fingerprint,
-                     "train_config": config.to_json()}, _resume_path(out))
-    return TrainResult(checkpoint=out, best_epoch=state["best_epoch"], val=ProgressMetrics(**state["best_metrics"]),
-                       seconds=time.time() - t0)
+        save_checkpoint(
+            out,
+            model,
+            run.text_table,
+            state=state["best_state"],
+            **record,
+            metrics={"val": state["best_metrics"]},
+            epoch=state["best_epoch"],
+            history=state["history"],
+        )
+        atomic_save(
+            {
+                **state,
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "rng": rng.bit_generator.state,
+                "fingerprint": run.fingerprint,
+                "train_config": config.to_json(),
+            },
+            _resume_path(out),
+        )
+    return TrainResult(
+        checkpoint=out,
+        best_epoch=state["best_epoch"],
+        val=ProgressMetrics(**state["best_metrics"]),
+        seconds=time.time() - t0,
+    )
 
 
 def _load_resume(out: Path, fingerprint: str, config: TrainConfig) -> dict[str, Any]:
