@@ -178,24 +178,7 @@ def find_cycle(deps: Mapping[str, list[str]]) -> list[str] | None:
 def _finish(plan: CompiledPlan, fixed: Mapping[str, Any]) -> CompiledPlan:
     from harnesswam.skills.results import CompiledNode
 
-    kept = tuple(
-        CompiledNode(
-            id=n.id,
-            op=n.op,
-            args=dict(n.args),
-            deps=n.deps,
-            kind=str(n.kind),
-            pre=n.pre,
-            eff=n.eff,
-            term=n.term,
-            rec=n.rec,
-            required=n.required,
-            prompt=n.prompt,
-            budget=n.budget,
-            origin=n.origin,
-        )
-        for n in fixed.values()
-    )
+    kept = tuple(CompiledNode.from_node(n) for n in fixed.values())
     return CompiledPlan(
         plan.instruction, plan.profile, plan.variables, kept + plan.nodes, plan.repairs, plan.assumptions
     )

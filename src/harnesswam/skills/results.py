@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -114,6 +115,19 @@ class CompiledNode:
     budget: int | None = None
     origin: str = "plan"
 
+    @classmethod
+    def from_node(cls, node: Any) -> CompiledNode:
+        """The compiled form of a `state.graph.Node` (same fields; kind as its string)."""
+        values = {name: getattr(node, name) for name in _NODE_FIELDS}
+        return cls(**{**values, "args": dict(node.args), "kind": str(node.kind)})
+
+    def to_node(self) -> Any:
+        """This node as a `state.graph.Node`."""
+        from harnesswam.state.graph import Node, NodeKind
+
+        values = {name: getattr(self, name) for name in _NODE_FIELDS}
+        return Node(**{**values, "args": dict(self.args), "kind": NodeKind(self.kind)})
+
     def to_json(self) -> dict[str, Any]:
         return {
             "id": self.id,
@@ -130,6 +144,9 @@ class CompiledNode:
             "budget": self.budget,
             "origin": self.origin,
         }
+
+
+_NODE_FIELDS = tuple(f.name for f in dataclasses.fields(CompiledNode))
 
 
 @dataclass(frozen=True)
@@ -173,26 +190,7 @@ class CompiledPlan:
 
     def to_nodes(self) -> list[Any]:
         """The nodes as `state.graph.Node`s (for `TaskGraph.replace_suffix` after `reproject`)."""
-        from harnesswam.state.graph import Node, NodeKind
-
-        return [
-            Node(
-                id=n.id,
-                op=n.op,
-                args=dict(n.args),
-                deps=n.deps,
-                kind=NodeKind(n.kind),
-                pre=n.pre,
-                eff=n.eff,
-                term=n.term,
-                rec=n.rec,
-                required=n.required,
-                prompt=n.prompt,
-                budget=n.budget,
-                origin=n.origin,
-            )
-            for n in self.nodes
-        ]
+        return [n.to_node() for n in self.nodes]
 
     def to_variables(self) -> list[Any]:
         """The variables as `state.graph.Variable`s."""
