@@ -80,6 +80,38 @@ def test_sampled_groups_are_consecutive_windows_with_flags():
     assert t.bins.max() <= 9
 
 
+def _mixed_table():
+    segs = [SkillSegment(0, "pick up the red cube", 0, 29, "success") for _ in range(9)]
+    return _table([*segs, SkillSegment(1, "press the button", 0, 19, "stall")])
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.25, 0.5, 1.0])
+def test_sampler_draws_the_requested_share_of_failed_groups(fraction):
+    table = _mixed_table()
+    for seed in range(5):
+        batch = table.sample(np.random.default_rng(seed), 16, 8, 0.25, failed_fraction=fraction)
+        n_failed = int((~batch.targets.ordered).sum())
+        assert n_failed == round(fraction * 16)
+
+
+def test_uniform_sampler_keeps_the_natural_share_of_failed_groups():
+    table = _mixed_table()  # 1 failed segment of 10
+    batch = table.sample(np.random.default_rng(0), 4000, 1, 0.0)
+    share = float((~batch.targets.ordered).float().mean())
+    assert 0.08 < share < 0.12
+
+
+def test_failed_fraction_outside_unit_interval_is_a_user_error():
+    with pytest.raises(UserError, match="failed_fraction"):
+        _mixed_table().sample(np.random.default_rng(0), 16, 8, 0.25, failed_fraction=1.5)
+
+
+def test_failed_fraction_is_ignored_without_failed_segments():
+    table = _table([SkillSegment(0, "pick up the red cube", 0, 29, "success")])
+    batch = table.sample(np.random.default_rng(0), 16, 8, 0.25, failed_fraction=0.5)
+    assert bool(batch.targets.ordered.all())
+
+
 def test_short_segment_groups_clip_at_the_end():
     table = _table([SkillSegment(0, "go to the home pose", 0, 2, "success")])
     batch = table.sample(np.random.default_rng(1), groups=2, group_size=8, endpoint_prob=0.0)

@@ -241,11 +241,23 @@ class SegmentTable:
             local = np.stack([window_indices(seg.start, t, window) for t in range(seg.start, seg.end + 1)])
             self.windows.append(store.index(seg.episode, local))
         self.n_frames = int(sum(s.length for s in segments))
+        self.failed_ids = np.array([i for i, s in enumerate(segments) if not s.success], np.int64)
+        self.success_ids = np.array([i for i, s in enumerate(segments) if s.success], np.int64)
 
-    def sample(self, rng: np.random.Generator, groups: int, group_size: int, endpoint_prob: float) -> WindowBatch:
+    def sample(
+        self,
+        rng: np.random.Generator,
+        groups: int,
+        group_size: int,
+        endpoint_prob: float,
+        failed_fraction: float | None = None,
+    ) -> WindowBatch:
         """G groups of S consecutive windows; each group starts at a segment start or ends at its end with
-        probability ``endpoint_prob`` / 2 each, else anywhere."""
-        segs = rng.integers(0, len(self.segments), size=groups)
+        probability ``endpoint_prob`` / 2 each, else anywhere.
+
+        ``failed_fraction`` None draws segments uniformly; a value f draws round(f * G) groups from failed
+        segments and the rest from successful ones (when the table has both kinds)."""
+        segs = self._draw_segments(rng, groups, failed_fraction)
         rows = []
         for g in segs:
             n = self.segments[g].length
@@ -254,6 +266,17 @@ class SegmentTable:
             a = 0 if u < endpoint_prob / 2 else hi if u < endpoint_prob else int(rng.integers(0, hi + 1))
             rows.append((g, np.minimum(np.arange(a, a + group_size), n - 1)))
         return self._batch(rows)
+
+    def _draw_segments(self, rng: np.random.Generator, groups: int, failed_fraction: float | None) -> np.ndarray:
+        if failed_fraction is not None and not 0.0 <= failed_fraction <= 1.0:
+            raise UserError(f"failed_fraction must be in [0, 1], got {failed_fraction}")
+        if failed_fraction is None or not self.failed_ids.size or not self.success_ids.size:
+            return rng.integers(0, len(self.segments), size=groups)
+        n_failed = round(failed_fraction * groups)
+        segs = np.concatenate(
+            [rng.choice(self.failed_ids, size=n_failed), rng.choice(self.success_ids, size=groups - n_failed)]
+        )
+        return rng.permutation(segs)
 
     def segment_batch(self, seg: int) -> WindowBatch:
         """Every window of one segment as a single group (for evaluation)."""

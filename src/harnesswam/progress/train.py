@@ -54,6 +54,7 @@ class TrainConfig:
     groups: int = 16  # G: segment groups per batch
     group_size: int = 8  # S: consecutive windows per group (the temporal loss terms compare them)
     endpoint_prob: float = 0.25  # share of groups anchored at a segment's start or end
+    failed_fraction: float | None = None  # share of groups drawn from failed segments (None: uniform over segments)
     val_fraction: float = 0.15  # episodes held out for checkpoint selection
     test_fraction: float = 0.15  # episodes held out for the reported metrics
     seed: int = 0  # split, initialisation and sampling seed
@@ -148,7 +149,7 @@ def _train_epoch(run: _Run, opt: Any, rng: np.random.Generator, epoch: int, step
     for i in bar:
         for g in opt.param_groups:
             g["lr"] = _lr_at(epoch * steps + i, steps * cfg.epochs, cfg.lr)
-        batch = run.train.sample(rng, cfg.groups, cfg.group_size, cfg.endpoint_prob)
+        batch = run.train.sample(rng, cfg.groups, cfg.group_size, cfg.endpoint_prob, cfg.failed_fraction)
         out = model(window_features(model, run.store, batch.frames), text_inputs(model, batch.prompts, run.text_table))
         loss, terms = progress_loss(out, batch.targets, cfg.loss)
         opt.zero_grad(set_to_none=True)
@@ -192,6 +193,8 @@ def train_progress(
         "split": run.split,
         "dataset": {"root": str(data), "fingerprint": run.fingerprint, "segments": run.n_segments},
     }
+    if config.failed_fraction is not None and not run.train.failed_ids.size and show_progress:
+        tqdm.write("failed_fraction: no failed segments in the training split, segments are drawn uniformly")
     for epoch in range(state["epoch"], config.epochs):
         loss = _train_epoch(run, opt, rng, epoch, steps, show_progress)
         metrics = progress_metrics(predict_table(model, run.val, run.store, run.text_table))
