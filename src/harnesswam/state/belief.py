@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from harnesswam.errors import UserError
+from harnesswam.state._strict import as_list, check_keys
 
 FORMAT = "harnesswam.belief/v1"
 SCENE_FORMAT = "harnesswam.scene/v1"
@@ -482,15 +483,8 @@ def _sort_key(key: FactKey) -> tuple[str, str, str]:
 
 
 def _check_keys(data: Any, keys: tuple[str, ...], where: str) -> None:
-    if not isinstance(data, Mapping):
-        raise BeliefError(f"{where} must be a JSON object, got {type(data).__name__}")
-    unknown = [k for k in data if k not in keys]
-    missing = [k for k in keys if k not in data]
-    if unknown or missing:
-        raise BeliefError(f"{where}: unknown key(s) {unknown}, missing key(s) {missing}; expected {list(keys)}")
+    check_keys(data, keys, where, BeliefError)
 
 
 def _list(value: Any, where: str) -> list[Any]:
-    if not isinstance(value, list):
-        raise BeliefError(f"{where} must be a list, got {type(value).__name__}")
-    return value
+    return as_list(value, where, BeliefError)

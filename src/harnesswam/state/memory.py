@@ -9,11 +9,12 @@ M^evidence lives in `harnesswam.state.evidence` and is re-exported here.
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 from harnesswam.errors import UserError
+from harnesswam.state._strict import as_list, check_keys
 from harnesswam.state.evidence import EvidenceError, EvidenceMeta, EvidenceStore, EvidenceUnavailableError
 from harnesswam.state.graph import HistoryInvarianceError
 
@@ -290,15 +291,8 @@ def _enum(cls: type[enum.StrEnum], value: Any, what: str) -> Any:
 
 
 def _check_keys(data: Any, keys: tuple[str, ...], where: str) -> None:
-    if not isinstance(data, Mapping):
-        raise MemoryFormatError(f"{where} must be a JSON object, got {type(data).__name__}")
-    unknown = [k for k in data if k not in keys]
-    missing = [k for k in keys if k not in data]
-    if unknown or missing:
-        raise MemoryFormatError(f"{where}: unknown key(s) {unknown}, missing key(s) {missing}; expected {list(keys)}")
+    check_keys(data, keys, where, MemoryFormatError)
 
 
 def _list(value: Any, where: str) -> list[Any]:
-    if not isinstance(value, list):
-        raise MemoryFormatError(f"{where} must be a list, got {type(value).__name__}")
-    return value
+    return as_list(value, where, MemoryFormatError)
