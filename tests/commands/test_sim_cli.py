@@ -250,3 +250,21 @@ def test_negative_seed_is_a_one_line_error(tmp_path: Path, capsys: pytest.Captur
     assert main(["demos", "--episodes", "1", "--seed", "-3", "--out", str(tmp_path / "ds")]) == 2
     _one_line_error(capsys, "--seed must be a non-negative integer")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_failure_scale_multiplies_every_default_rate_and_rejects_impossible_ones(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    from harnesswam.commands.sim import _failures
+    from harnesswam.wam.scripted import FailureConfig
+
+    base, scaled = FailureConfig(), _failures(True, 2.5)
+    for kind in ("missed_grasp", "drop", "partial_open", "stall"):
+        assert getattr(scaled, kind) == pytest.approx(2.5 * getattr(base, kind))
+    assert scaled.enabled and not _failures(False, 2.5).enabled
+    assert _failures(True, 0.0).draw("pick", np.random.default_rng(0)) is None
+    for scale, words in (("9", "sum to"), ("-1", "non-negative"), ("nan", "non-negative")):
+        assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--failure-scale", scale]) == 2
+        err = capsys.readouterr().err
+        assert "--failure-scale" in err and words in err and "Traceback" not in err
+    assert not (tmp_path / "d").exists()

@@ -77,6 +77,18 @@ def test_round_trip_keeps_numbers_and_segments_exact_and_frames_close(dataset_ro
                 assert own < np.abs(decoded[t].astype(int) - original[t - 1]).mean()
 
 
+def test_sequential_views_match_the_per_episode_reader_in_file_order(dataset_root: Path) -> None:
+    ds = LeRobotDataset(dataset_root)
+    seen = []
+    for pos, agent, wrist in ds.iter_views([2, 0, 2]):
+        frames = ds.load_episode(pos)
+        assert np.array_equal(agent, frames.agent) and np.array_equal(wrist, frames.wrist)
+        seen.append(pos)
+    assert seen == [0, 2], "each asked episode once, in file order"
+    with pytest.raises(UserError, match="episode 7 out of range"):
+        list(ds.iter_views([7]))
+
+
 def test_metadata_files_follow_the_v3_layout(dataset_root: Path) -> None:
     info = json.loads((dataset_root / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0" and info["fps"] == 20

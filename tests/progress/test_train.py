@@ -85,15 +85,3 @@ def test_eval_cli_prints_metrics_and_rejects_bad_input(trained, synthetic_datase
     )
     assert main(["train-progress", "--data", str(synthetic_dataset), "--out", "/tmp/x.pt", "--encoder", "resnet"]) == 2
     assert "--encoder must be one of" in capsys.readouterr().err
-
-
-def test_sequential_video_pass_matches_the_reader(synthetic_dataset):
-    import numpy as np
-
-    from harnesswam.data.lerobot import LeRobotDataset
-    from harnesswam.progress.data import iter_episode_views
-
-    ds = LeRobotDataset(synthetic_dataset)
-    for pos, agent, wrist in iter_episode_views(ds, [5, 1, 2]):
-        frames = ds.load_episode(pos)
-        assert np.array_equal(agent, frames.agent) and np.array_equal(wrist, frames.wrist)

@@ -61,10 +61,21 @@ def _check_image_size(size: int) -> None:
         )
 
 
-def _failures(enabled: bool) -> Any:
+def _failures(enabled: bool, scale: float = 1.0) -> Any:
+    """The executor's failure injection: the default rates times `scale`, or none."""
+    from dataclasses import fields
+
     from harnesswam.wam.scripted import FailureConfig
 
-    return FailureConfig() if enabled else FailureConfig.off()
+    if not enabled:
+        return FailureConfig.off()
+    if not scale >= 0.0:  # also rejects NaN
+        raise UserError(f"--failure-scale must be a non-negative number, got {scale}")
+    rates = {f.name: getattr(FailureConfig(), f.name) * scale for f in fields(FailureConfig) if f.name != "enabled"}
+    try:
+        return FailureConfig(**rates)
+    except ValueError as exc:
+        raise UserError(f"--failure-scale {scale}: {exc}") from None
 
 
 def demos(
@@ -74,6 +85,12 @@ def demos(
     family: Annotated[str | None, typer.Option("--family", help="All tasks of one family.")] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the first episode; episode k uses seed + k.")] = 0,
     failures: Annotated[bool, typer.Option("--failures/--no-failures", help="Inject the executor's failures.")] = True,
+    failure_scale: Annotated[
+        float,
+        typer.Option(
+            "--failure-scale", help="Multiply the executor's default failure rates (e.g. 2.5 for more failures)."
+        ),
+    ] = 1.0,
     image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
 ) -> None:
     """Run reference decompositions across tasks and write the LeRobot v3 demonstration dataset."""
@@ -84,10 +101,11 @@ def demos(
     _check_seed(seed)
     _check_image_size(image_size)
     ids = select_tasks(tasks, family)
+    failure_config = _failures(failures, failure_scale)
     check_output_path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UserError(f"output {out} already exists and is not empty; choose a new directory")
-    done = _write_demos(out, ids, episodes, seed, _failures(failures), image_size)
+    done = _write_demos(out, ids, episodes, seed, failure_config, image_size)
     print(f"wrote {episodes} episodes ({done} complete, all stages true) to {out}")
 
 

@@ -17,7 +17,7 @@ every episode in file 000 of chunk 000 (no size-based rotation); the reader foll
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -149,6 +149,80 @@ class LeRobotDataset:
         wrist = self._video(row, self.wrist_key, meta.length)
         return EpisodeFrames(agent=agent, wrist=wrist, state=state, action=action)
 
+    def iter_views(self, positions: Iterable[int]) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        """Yield ``(position, agent (T,H,W,3), wrist (T,H,W,3))`` for the given episode positions.
+
+        ``load_episode`` seeks for every episode; this decodes each video file once, front to back, so reading
+        many episodes stays linear in the file size. Episodes come in file order (not the order asked); a dataset
+        whose two views are not aligned in their files falls back to one ``load_episode`` per episode."""
+        spans = self._video_spans(positions)
+        if spans is None:
+            for pos in sorted(set(positions)):
+                frames = self.load_episode(pos)
+                yield pos, frames.agent, frames.wrist
+            return
+        imageio = require("imageio.v2", "sim")
+        files: tuple[Path, Path] | None = None
+        readers: list[Any] = []
+        cursor = 0
+        try:
+            for pos, fa, fw, start, length in spans:
+                if files != (fa, fw):
+                    for r in readers:
+                        r.close()
+                    readers, files, cursor = (
+                        [imageio.get_reader(fa, "ffmpeg"), imageio.get_reader(fw, "ffmpeg")],
+                        (fa, fw),
+                        0,
+                    )
+                if start < cursor:
+                    raise UserError(f"{fa}: episodes overlap in the video (episode {pos} starts at frame {start})")
+                agent, wrist = [], []
+                try:
+                    for k in range(cursor, start + length):
+                        a, w = readers[0].get_next_data(), readers[1].get_next_data()
+                        if k >= start:
+                            agent.append(np.asarray(a, np.uint8))
+                            wrist.append(np.asarray(w, np.uint8))
+                except IndexError:  # the file ended early; reported below
+                    pass
+                cursor = start + length
+                if len(agent) != length:
+                    raise UserError(
+                        f"{fa}: episode {pos} needs {length} frames from frame {start}, decoded {len(agent)}"
+                    )
+                yield pos, np.stack(agent), np.stack(wrist)
+        finally:
+            for r in readers:
+                r.close()
+
+    def _video_spans(self, positions: Iterable[int]) -> list[tuple[int, Path, Path, int, int]] | None:
+        """(position, agent file, wrist file, first video frame, length) per episode in file order; None when
+        the two views of an episode start at different frames of their files."""
+        spans = []
+        for pos in sorted(set(positions)):
+            if not 0 <= pos < len(self.episodes):
+                raise UserError(f"{self.root}: episode {pos} out of range (dataset has {len(self.episodes)})")
+            row = self._rows[pos]
+            paths, starts = [], []
+            for key in (self.agent_key, self.wrist_key):
+                paths.append(self._video_path(row, key))
+                starts.append(round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * self.fps))
+            if starts[0] != starts[1]:
+                return None
+            for path in paths:
+                if not path.is_file():
+                    raise UserError(f"{self.root}: video {path.relative_to(self.root)} is missing")
+            spans.append((pos, paths[0], paths[1], starts[0], self.episodes[pos].length))
+        return sorted(spans, key=lambda s: (str(s[1]), str(s[2]), s[3]))
+
+    def _video_path(self, row: Mapping[str, Any], key: str) -> Path:
+        return self.root / str(self.info.get("video_path", VIDEO_PATH)).format(
+            video_key=key,
+            chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
+            file_index=int(row.get(f"videos/{key}/file_index", 0)),
+        )
+
     def _data_rows(self, row: Mapping[str, Any], episode: int) -> dict[str, list[Any]]:
         pq = require("pyarrow.parquet", "sim")
         path = self.root / str(self.info.get("data_path", DATA_PATH)).format(
@@ -167,11 +241,7 @@ class LeRobotDataset:
         return {key: [table[key][k] for _, k in picked] for key in (STATE_KEY, ACTION_KEY)}
 
     def _video(self, row: Mapping[str, Any], key: str, length: int) -> np.ndarray:
-        path = self.root / str(self.info.get("video_path", VIDEO_PATH)).format(
-            video_key=key,
-            chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
-            file_index=int(row.get(f"videos/{key}/file_index", 0)),
-        )
+        path = self._video_path(row, key)
         if not path.is_file():
             raise UserError(f"{self.root}: video {path.relative_to(self.root)} is missing")
         start = round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * self.fps)

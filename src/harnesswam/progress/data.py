@@ -111,73 +111,6 @@ class FrameStore:
         return frames + self.offsets[episode]
 
 
-def _video_spans(ds: object, episodes: Sequence[int]) -> list[tuple[int, Path, Path, int, int]] | None:
-    """(episode, agent file, wrist file, first video frame, length) per episode, sorted for one sequential pass
-    over each file; None when the dataset object does not expose its episode rows."""
-    rows = getattr(ds, "_rows", None)
-    if rows is None:
-        return None
-    from harnesswam.data.lerobot import VIDEO_PATH
-
-    spans = []
-    for pos in episodes:
-        row, files, starts = rows[pos], [], []
-        for key in (ds.agent_key, ds.wrist_key):
-            files.append(
-                ds.root
-                / str(ds.info.get("video_path", VIDEO_PATH)).format(
-                    video_key=key,
-                    chunk_index=int(row.get(f"videos/{key}/chunk_index", 0)),
-                    file_index=int(row.get(f"videos/{key}/file_index", 0)),
-                )
-            )
-            starts.append(round(float(row.get(f"videos/{key}/from_timestamp", 0.0)) * ds.fps))
-        if starts[0] != starts[1]:
-            return None
-        spans.append((pos, files[0], files[1], starts[0], int(ds.episodes[pos].length)))
-    return sorted(spans, key=lambda s: (str(s[1]), str(s[2]), s[3]))
-
-
-def iter_episode_views(ds: object, episodes: Sequence[int]):
-    """Yield (episode, agent (T,H,W,3), wrist (T,H,W,3)) decoding each video file once, front to back.
-
-    ``LeRobotDataset.load_episode`` decodes from the start of the file for every episode; one sequential pass
-    keeps loading linear in the dataset size."""
-    spans = _video_spans(ds, episodes)
-    if spans is None:
-        for pos in episodes:
-            frames = ds.load_episode(pos)
-            yield pos, frames.agent, frames.wrist
-        return
-    imageio = require("imageio.v2", "sim")
-    readers: dict[tuple[Path, Path], tuple[object, object, list[int]]] = {}
-    try:
-        for pos, fa, fw, start, length in spans:
-            if (fa, fw) not in readers:
-                for r in readers.values():
-                    r[0].close(), r[1].close()
-                readers = {(fa, fw): (imageio.get_reader(fa, "ffmpeg"), imageio.get_reader(fw, "ffmpeg"), [0])}
-            ra, rw, cursor = readers[(fa, fw)]
-            if start < cursor[0]:
-                raise UserError(f"{fa}: episodes overlap in the video (episode {pos} starts at frame {start})")
-            agent, wrist = [], []
-            try:
-                for k in range(cursor[0], start + length):
-                    a, w = ra.get_next_data(), rw.get_next_data()
-                    if k >= start:
-                        agent.append(np.asarray(a, np.uint8))
-                        wrist.append(np.asarray(w, np.uint8))
-            except IndexError:  # the file ended early; reported below
-                pass
-            cursor[0] = start + length
-            if len(agent) != length:
-                raise UserError(f"{fa}: episode {pos} needs {length} frames from frame {start}, decoded {len(agent)}")
-            yield pos, np.stack(agent), np.stack(wrist)
-    finally:
-        for r in readers.values():
-            r[0].close(), r[1].close()
-
-
 def build_frame_store(
     ds: object,
     episodes: Sequence[int],
@@ -190,7 +123,7 @@ def build_frame_store(
     chunks: list[torch.Tensor] = []
     offsets: dict[int, int] = {}
     total = 0
-    for pos, agent, wrist in iter_episode_views(ds, sorted(episodes)):
+    for pos, agent, wrist in ds.iter_views(episodes):
         views = torch.from_numpy(np.stack([agent, wrist], axis=1))  # (T, 2, H, W, 3)
         offsets[pos] = total
         for i in range(0, views.shape[0], batch):
