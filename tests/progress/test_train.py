@@ -1,6 +1,7 @@
 """Training, resuming and evaluating on a synthetic LeRobot v3 dataset written by the project's writer."""
 
 import json
+import os
 from dataclasses import replace
 
 import pytest
@@ -48,6 +49,9 @@ def test_training_learns_progress_and_stores_its_records(trained, synthetic_data
     assert history[-1]["mae"] < history[0]["mae"]
     test = evaluate_checkpoint(synthetic_dataset, trained.checkpoint, split="test")
     assert test.mae < 0.15 and test.n_success >= 3 and test.n_failed >= 0
+    umask = os.umask(0)
+    os.umask(umask)
+    assert trained.checkpoint.stat().st_mode & 0o777 == 0o666 & ~umask, "a normal file, not mkstemp's 0600"
 
 
 def test_resume_continues_the_saved_run(synthetic_dataset, tmp_path):

@@ -202,7 +202,8 @@ def train_progress(
         if show_progress:
             tqdm.write(
                 f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
-                f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}"
+                f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}  "
+                f"false completions {metrics.false_completion_rate:.3f} of {metrics.n_failed} failed"
             )
         if metrics.mae < state["best"]:
             state.update(
