@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +53,7 @@ class ProgressMetrics:
     n_success: int  # successful segments evaluated
     n_failed: int  # failed segments evaluated
     n_frames: int  # frames evaluated
+    false_by_outcome: dict[str, list[int]] = field(default_factory=dict)  # failure kind -> [false events, segments]
 
     def to_json(self) -> dict[str, float | int]:
         return asdict(self)
@@ -190,6 +191,7 @@ def progress_metrics(
     scores = np.concatenate([p.completion for p in preds])
     labels = np.concatenate([p.completion_target for p in preds])
     hits = n_events = n_good_events = n_false = 0
+    by_outcome: dict[str, list[int]] = {}
     for p in preds:
         steps = completion_event_steps(p, milestones)
         n_events += len(steps)
@@ -199,6 +201,9 @@ def progress_metrics(
             hits += good > 0
         else:
             n_false += bool(steps)
+            counts = by_outcome.setdefault(p.segment.outcome, [0, 0])
+            counts[0] += bool(steps)
+            counts[1] += 1
     return ProgressMetrics(
         mae=_mae(succ),
         mae_failed=_mae(fail),
@@ -209,6 +214,7 @@ def progress_metrics(
         n_success=len(succ),
         n_failed=len(fail),
         n_frames=int(labels.size),
+        false_by_outcome=dict(sorted(by_outcome.items())),
     )
 
 
