@@ -177,21 +177,23 @@ class LeRobotDataset:
                     )
                 if start < cursor:
                     raise UserError(f"{fa}: episodes overlap in the video (episode {pos} starts at frame {start})")
-                agent, wrist = [], []
+                agent = wrist = None  # allocated once the first frame gives the size: no list-then-stack copy
+                got = 0
                 try:
                     for k in range(cursor, start + length):
                         a, w = readers[0].get_next_data(), readers[1].get_next_data()
                         if k >= start:
-                            agent.append(np.asarray(a, np.uint8))
-                            wrist.append(np.asarray(w, np.uint8))
+                            if agent is None:
+                                agent = np.empty((length, *np.shape(a)), np.uint8)
+                                wrist = np.empty((length, *np.shape(w)), np.uint8)
+                            agent[got], wrist[got] = a, w
+                            got += 1
                 except IndexError:  # the file ended early; reported below
                     pass
                 cursor = start + length
-                if len(agent) != length:
-                    raise UserError(
-                        f"{fa}: episode {pos} needs {length} frames from frame {start}, decoded {len(agent)}"
-                    )
-                yield pos, np.stack(agent), np.stack(wrist)
+                if got != length:
+                    raise UserError(f"{fa}: episode {pos} needs {length} frames from frame {start}, decoded {got}")
+                yield pos, agent, wrist
         finally:
             for r in readers:
                 r.close()

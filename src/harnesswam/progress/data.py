@@ -119,19 +119,27 @@ def build_frame_store(
     progress: Callable[[int], None] | None = None,
 ) -> FrameStore:
     """Load each episode's two views and turn every frame into model input with ``encode`` (``(n, V, H, W, 3)``
-    uint8 -> stored tensor), in chunks of ``batch`` frames."""
-    chunks: list[torch.Tensor] = []
+    uint8 -> stored tensor), in chunks of ``batch`` frames, written into one preallocated tensor (peak memory:
+    the store plus one decoded episode)."""
+    total = sum(int(ds.episodes[pos].length) for pos in set(episodes))
+    inputs: torch.Tensor | None = None
     offsets: dict[int, int] = {}
-    total = 0
+    cursor = 0
     for pos, agent, wrist in ds.iter_views(episodes):
-        views = torch.from_numpy(np.stack([agent, wrist], axis=1))  # (T, 2, H, W, 3)
-        offsets[pos] = total
-        for i in range(0, views.shape[0], batch):
-            chunks.append(encode(views[i : i + batch]))
-        total += views.shape[0]
+        offsets[pos] = cursor
+        for i in range(0, agent.shape[0], batch):
+            x = encode(torch.from_numpy(np.stack([agent[i : i + batch], wrist[i : i + batch]], axis=1)))
+            if inputs is None:
+                inputs = torch.empty((total, *x.shape[1:]), dtype=x.dtype)
+            inputs[cursor : cursor + x.shape[0]] = x
+            cursor += x.shape[0]
         if progress is not None:
             progress(1)
-    return FrameStore(inputs=torch.cat(chunks), offsets=offsets)
+    if inputs is None:
+        raise UserError("no frames to load: the selected episodes are empty")
+    if cursor != total:
+        raise UserError(f"decoded {cursor} frames of the {total} the episodes table lists")
+    return FrameStore(inputs=inputs, offsets=offsets)
 
 
 @dataclass(frozen=True)
