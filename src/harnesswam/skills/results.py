@@ -129,20 +129,12 @@ class CompiledNode:
         return Node(**{**values, "args": dict(self.args), "kind": NodeKind(self.kind)})
 
     def to_json(self) -> dict[str, Any]:
+        """Every field in declaration order (the order of `state.graph.Node.to_json`)."""
+        values = {name: getattr(self, name) for name in _NODE_FIELDS}
         return {
-            "id": self.id,
-            "op": self.op,
+            **values,
             "args": dict(sorted(self.args.items())),
-            "deps": list(self.deps),
-            "kind": self.kind,
-            "pre": list(self.pre),
-            "eff": list(self.eff),
-            "term": self.term,
-            "rec": self.rec,
-            "required": self.required,
-            "prompt": self.prompt,
-            "budget": self.budget,
-            "origin": self.origin,
+            **{name: list(values[name]) for name in ("deps", "pre", "eff")},
         }
 
 
