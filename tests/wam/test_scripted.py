@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.tabletop.conftest import LocationStage, PressStage, SceneTask, standard_scene
+from envs.tabletop.conftest import LocationStage, PressStage, SceneTask, run_skill, standard_scene
 from harnesswam.envs.tabletop.env import TabletopEnv
 from harnesswam.types import ActionChunk
 from harnesswam.wam.base import WAM
@@ -18,19 +18,6 @@ def _env(drawer: str = "middle_drawer", seed: int = 0, stages=tuple) -> Tabletop
     env = TabletopEnv(SceneTask(scene_fn=lambda r: standard_scene(r, drawer), stages_fn=stages), render=False)
     env.reset(seed)
     return env
-
-
-def run(env: TabletopEnv, ex: ScriptedExecutor, prompt: str, max_chunks: int = 40) -> SkillStatus:
-    """Execute one skill to its end (or `max_chunks` chunks) and return its status."""
-    ex.reset(prompt)
-    obs = env.observe()
-    for _ in range(max_chunks):
-        if ex.status.phase != "running":
-            break
-        chunk = ex.infer(obs)
-        for a in chunk.actions:
-            obs = env.step(a)
-    return ex.status
 
 
 def test_executor_is_a_wam_with_documented_metadata() -> None:
@@ -47,12 +34,12 @@ def test_executor_is_a_wam_with_documented_metadata() -> None:
 def test_pick_and_place_succeed_with_failures_off(seed: int) -> None:
     env = _env(seed=seed)
     ex = ScriptedExecutor(env, failures=FailureConfig.off(), seed=seed)
-    assert run(env, ex, "pick up the red cube").phase == "done"
+    assert run_skill(env, ex, "pick up the red cube").phase == "done"
     assert env.symbolic_state().holding == "red_cube"
-    assert run(env, ex, "place the red cube in the bowl").phase == "done"
+    assert run_skill(env, ex, "place the red cube in the bowl").phase == "done"
     assert env.symbolic_state().location["red_cube"] == "bowl" and env.symbolic_state().holding is None
-    assert run(env, ex, "pick up the yellow cylinder").phase == "done"
-    assert run(env, ex, "place the yellow cylinder on the plate").phase == "done"
+    assert run_skill(env, ex, "pick up the yellow cylinder").phase == "done"
+    assert run_skill(env, ex, "place the yellow cylinder on the plate").phase == "done"
     assert env.symbolic_state().location["yellow_cylinder"] == "plate"
     assert not any(int(w.number) for w in env.physics.data.warning)
 
@@ -61,23 +48,23 @@ def test_pick_and_place_succeed_with_failures_off(seed: int) -> None:
 def test_open_fetch_and_close_a_drawer_with_failures_off(seed: int, drawer: str) -> None:
     env = _env(drawer, seed)
     ex = ScriptedExecutor(env, failures=FailureConfig.off(), seed=seed)
-    assert run(env, ex, f"open the {drawer.replace('_', ' ')}").phase == "done"
+    assert run_skill(env, ex, f"open the {drawer.replace('_', ' ')}").phase == "done"
     assert env.symbolic_state().drawer_opening[drawer] > 0.85
-    assert run(env, ex, "pick up the blue cylinder").phase == "done"
-    assert run(env, ex, "place the blue cylinder on the table").phase == "done"
+    assert run_skill(env, ex, "pick up the blue cylinder").phase == "done"
+    assert run_skill(env, ex, "place the blue cylinder on the table").phase == "done"
     assert env.symbolic_state().location["blue_cylinder"] == "table"
-    assert run(env, ex, f"close the {drawer.replace('_', ' ')}").phase == "done"
+    assert run_skill(env, ex, f"close the {drawer.replace('_', ' ')}").phase == "done"
     assert env.symbolic_state().drawer_opening[drawer] < 0.1
-    assert run(env, ex, "go to the home pose").phase == "done"
+    assert run_skill(env, ex, "go to the home pose").phase == "done"
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_each_press_counts_once(seed: int) -> None:
     env = _env(seed=seed, stages=lambda: (PressStage(2),))
     ex = ScriptedExecutor(env, failures=FailureConfig.off(), seed=seed)
-    assert run(env, ex, "press the button").phase == "done"
+    assert run_skill(env, ex, "press the button").phase == "done"
     assert env.symbolic_state().button_presses == 1 and env.subtask_status() == (False,)
-    assert run(env, ex, "press the button").phase == "done"
+    assert run_skill(env, ex, "press the button").phase == "done"
     assert env.symbolic_state().button_presses == 2 and env.subtask_status() == (True,)
 
 
@@ -104,7 +91,7 @@ def test_out_of_vocabulary_prompt_holds_still_and_makes_no_progress(prompt: str)
 def test_picking_from_a_closed_drawer_fails_physically_with_a_precondition_failure() -> None:
     env = _env("middle_drawer")
     ex = ScriptedExecutor(env, failures=FailureConfig.off())
-    status = run(env, ex, "pick up the blue cylinder")
+    status = run_skill(env, ex, "pick up the blue cylinder")
     assert status == SkillStatus("failed", "precondition", status.steps) and status.steps > 20  # it tried
     sym = env.symbolic_state()
     assert sym.holding is None and sym.location["blue_cylinder"] == "middle_drawer"
@@ -115,7 +102,7 @@ def test_placing_while_holding_nothing_fails_with_a_precondition_failure() -> No
     env = _env()
     ex = ScriptedExecutor(env, failures=FailureConfig.off())
     before = env.symbolic_state().location
-    status = run(env, ex, "place the red cube on the plate")
+    status = run_skill(env, ex, "place the red cube on the plate")
     assert status.phase == "failed" and status.failure == "precondition"
     assert env.symbolic_state().location == before
 

@@ -104,3 +104,15 @@ class SceneTask:
 @pytest.fixture
 def scene_task() -> SceneTask:
     return SceneTask()
+
+
+def run_skill(env, executor, prompt: str, max_chunks: int = 40):
+    """Execute one skill with `executor` in `env` to its end (or `max_chunks` chunks); return its status."""
+    executor.reset(prompt)
+    obs = env.observe()
+    for _ in range(max_chunks):
+        if executor.status.phase != "running":
+            break
+        for a in executor.infer(obs).actions:
+            obs = env.step(a)
+    return executor.status

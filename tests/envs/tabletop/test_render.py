@@ -14,18 +14,12 @@ from harnesswam.envs.tabletop.spec import COLORS
 from harnesswam.errors import UserError
 from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
 
-from .conftest import SceneTask, standard_scene
+from .conftest import SceneTask, run_skill, standard_scene
 
 
-def _run(env: TabletopEnv, ex: ScriptedExecutor, prompt: str, max_chunks: int = 40) -> None:
-    ex.reset(prompt)
-    obs = env.observe()
-    for _ in range(max_chunks):
-        if ex.status.phase != "running":
-            break
-        for a in ex.infer(obs).actions:
-            obs = env.step(a)
-    assert ex.status.phase == "done", (prompt, ex.status)
+def _run(env: TabletopEnv, ex: ScriptedExecutor, prompt: str) -> None:
+    status = run_skill(env, ex, prompt)
+    assert status.phase == "done", (prompt, status)
 
 
 def _pixels(env: TabletopEnv, body: str, camera: str = "agentview") -> int:
