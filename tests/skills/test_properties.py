@@ -296,15 +296,15 @@ def test_reprojection_after_executing_a_prefix_keeps_it_and_stays_sound() -> Non
         again = reproject(graph, SceneState.from_json(now))
         _check_result(again)
         assert isinstance(again, CompiledPlan), again.violations
-        nodes = again.to_nodes()
-        assert nodes[: len(before)] == [before[n.id] for n in nodes[: len(before)]]
+        nodes = again.nodes
+        assert list(nodes[: len(before)]) == [before[n.id] for n in nodes[: len(before)]]
         assert {n.id for n in nodes[: len(before)]} == set(before)
         suffix = [n.to_json() for n in again.nodes[len(before) :]]
         assert suffix == [n.to_json() for n in result.nodes if n.id not in before]  # the evidence agreed
         assert again.repairs == ()
         for order in topological_orders(suffix, rnd, ORDERS, set(before)):
             assert check_order(now, suffix, order) == [], order
-        graph.replace_suffix(nodes, again.to_variables())
+        graph.replace_suffix(nodes, again.variables)
         assert {nid: graph.node(nid) for nid in before} == before
 
     prop()
@@ -331,8 +331,8 @@ def test_reprojection_never_alters_started_nodes(doc: dict[str, Any], sc: SceneS
     again = reproject(graph, sc2)
     _check_result(again)
     if isinstance(again, CompiledPlan):
-        nodes = again.to_nodes()
+        nodes = again.nodes
         assert [n for n in nodes if n.id in before] == list(before.values())
         assert {n.id for n in nodes[: len(before)]} == set(before)
-        graph.replace_suffix(nodes, again.to_variables())
+        graph.replace_suffix(nodes, again.variables)
         assert {nid: graph.node(nid) for nid in before} == before

@@ -59,7 +59,7 @@ def test_after_binding_reprojection_renders_prompts_and_keeps_the_executed_prefi
         "place the red cube on the plate",
         "close the middle drawer",
     ]
-    graph.replace_suffix(result.to_nodes(), result.to_variables())
+    graph.replace_suffix(result.nodes, result.variables)
     assert graph.node("n1") == before and graph.status("n1") is NodeStatus.DONE
     assert graph.next_ready().prompt == "open the middle drawer"
 
@@ -106,7 +106,7 @@ def test_applying_a_reprojection_that_changed_a_started_node_is_refused(hidden: 
     graph.mark_running("n1")
     graph.mark_done("n1")
     graph.bind("target_drawer", "top_drawer")
-    nodes = reproject(graph, SceneState.from_json(hidden)).to_nodes()
+    nodes = reproject(graph, SceneState.from_json(hidden)).nodes
     tampered = [
         type(nodes[0])(
             **{**nodes[0].to_json(), "deps": (), "pre": (), "eff": (), "kind": "cognitive", "term": "changed"}
@@ -143,5 +143,5 @@ def test_the_find_the_cube_example_end_to_end() -> None:
         "close the top drawer",
     ]
     assert result.node("n4.pick").deps == ("n2",)
-    graph.replace_suffix(result.to_nodes(), result.to_variables())
+    graph.replace_suffix(result.nodes, result.variables)
     assert graph.next_ready().id == "n4.pick"

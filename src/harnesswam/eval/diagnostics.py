@@ -43,6 +43,7 @@ from harnesswam.skills.ontology import ontology
 from harnesswam.skills.results import CompiledPlan
 from harnesswam.skills.scene import SceneState
 from harnesswam.skills.schema import PlanModel, first_error
+from harnesswam.state.graph import is_ancestor
 
 STAGES = ("raw", "normalized", "projected")
 METRICS = ("syntax", "dependencies", "binding", "executability")
@@ -239,20 +240,10 @@ def _dependencies(pairs: Mapping[int, int], model: PlanModel, ref: PlanModel) ->
         return 1.0
     deps = {n.id: n.deps for n in model.nodes}
     ids = [n.id for n in model.nodes]
-    ok = sum(1 for u, v in edges if u in pairs and v in pairs and _ancestor(ids[pairs[u]], ids[pairs[v]], deps))
+    ok = sum(
+        1 for u, v in edges if u in pairs and v in pairs and is_ancestor(ids[pairs[u]], deps[ids[pairs[v]]], deps.get)
+    )
     return ok / len(edges)
-
-
-def _ancestor(a: str, b: str, deps: Mapping[str, Sequence[str]]) -> bool:
-    stack, seen = list(deps[b]), set()
-    while stack:
-        d = stack.pop()
-        if d == a:
-            return True
-        if d not in seen and d in deps:
-            seen.add(d)
-            stack.extend(deps[d])
-    return False
 
 
 def _binding(pairs: Mapping[int, int], nodes: Sequence[Mapping[str, Any]], ref: PlanModel, scene: SceneState) -> float:

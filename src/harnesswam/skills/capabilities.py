@@ -52,7 +52,7 @@ class PrimitiveCapability:
         missing = [r for r in self.roles if r not in args]
         if missing:
             raise KeyError(f"prompt of {self.name!r} needs arguments {missing}")
-        return _PLACEHOLDER.sub(lambda m: _render_arg(m.group(1), args[m.group(1)]), self.prompt)
+        return fill_template(self.prompt, args)
 
     def pattern(self, entity_names: Iterable[str]) -> re.Pattern[str]:
         """A regex over normalized prompts; entity roles match only the given display names."""
@@ -83,8 +83,18 @@ def _check_template(template: str, where: str) -> str:
     return template
 
 
-def _render_arg(role: str, value: str) -> str:
-    return value if role == "relation" else display_name(value)
+def fill_template(template: str, args: Mapping[str, str]) -> str:
+    """Fill the ``{role}`` placeholders that have an argument: entity ids by display name, ``?variables`` and the
+    relation word as they are; placeholders without an argument stay."""
+
+    def fill(m: re.Match[str]) -> str:
+        role = m.group(1)
+        if role not in args:
+            return m.group(0)
+        value = args[role]
+        return value if role == "relation" or value.startswith("?") else display_name(value)
+
+    return _PLACEHOLDER.sub(fill, template)
 
 
 @dataclass(frozen=True)

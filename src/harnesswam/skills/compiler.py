@@ -31,11 +31,12 @@ from pydantic import ValidationError
 from harnesswam.errors import UserError
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.skills.normalize import normalize_nodes
-from harnesswam.skills.ontology import ontology
+from harnesswam.skills.ontology import binds, ontology
 from harnesswam.skills.projection import Work, project
 from harnesswam.skills.results import CompiledPlan, Infeasible, Violation, ViolationCode
 from harnesswam.skills.scene import SceneState
 from harnesswam.skills.schema import PlanModel, first_error
+from harnesswam.state.graph import PLAN_FORMAT, Node, NodeStatus, TaskGraph
 
 V = ViolationCode
 
@@ -47,28 +48,28 @@ def compile_plan(plan: Any, scene: SceneState, profile: CapabilityProfile | None
     return _compile(plan, scene, profile, fixed={}, binders={})
 
 
-def reproject(graph: Any, scene: SceneState, profile: CapabilityProfile | None = None) -> CompiledPlan | Infeasible:
+def reproject(
+    graph: TaskGraph, scene: SceneState, profile: CapabilityProfile | None = None
+) -> CompiledPlan | Infeasible:
     """Re-project the pending suffix of a `TaskGraph` against the current scene; started nodes stay untouched.
 
     `scene` is the current state (after the executed prefix); the graph's bindings join the scene's. The
     result lists the started nodes first, unchanged, then the compiled suffix, so that
-    ``graph.replace_suffix(result.to_nodes(), ...)`` applies it.
+    ``graph.replace_suffix(result.nodes, result.variables)`` (or `TaskState.revise`) applies it.
     """
-    from harnesswam.state.graph import NodeStatus
-
     profile = profile or CapabilityProfile.scripted_tabletop()
     check_profile(profile)
     started = set(graph.started())
     fixed = {n.id: n for n in graph.nodes if n.id in started}
     binders = {
-        n.id: set(n.variables()) for n in fixed.values() if graph.status(n.id) is NodeStatus.RUNNING and _binds(n.op)
+        n.id: set(n.variables()) for n in fixed.values() if graph.status(n.id) is NodeStatus.RUNNING and binds(n.op)
     }
     pending = [n.to_json() for n in graph.nodes if n.id not in started]
-    variables = [v.to_json() for v in graph.variables]
     merged = SceneState(scene.entities, scene.relations, scene.holding, {**scene.bindings, **graph.bindings})
     if not pending:
-        return _finish(CompiledPlan(graph.instruction, profile.name, tuple(variables), ()), fixed)
-    doc = {"format": "harnesswam.plan/v1", "instruction": graph.instruction, "variables": variables, "nodes": pending}
+        return _finish(CompiledPlan(graph.instruction, profile.name, graph.variables, ()), fixed)
+    variables = [v.to_json() for v in graph.variables]
+    doc = {"format": PLAN_FORMAT, "instruction": graph.instruction, "variables": variables, "nodes": pending}
     result = _compile(doc, merged, profile, fixed=fixed, binders=binders)
     return _finish(result, fixed) if isinstance(result, CompiledPlan) else result
 
@@ -88,13 +89,8 @@ def check_profile(profile: CapabilityProfile) -> None:
             )
 
 
-def _binds(op: str) -> bool:
-    cog = ontology().cognitive.get(op)
-    return cog is not None and cog.binds
-
-
 def _compile(
-    plan: Any, scene: SceneState, profile: CapabilityProfile, fixed: Mapping[str, Any], binders: Mapping[str, set[str]]
+    plan: Any, scene: SceneState, profile: CapabilityProfile, fixed: Mapping[str, Node], binders: Mapping[str, set[str]]
 ) -> CompiledPlan | Infeasible:
     instruction = plan.get("instruction", "") if isinstance(plan, dict) else ""
     instruction = instruction if isinstance(instruction, str) else ""
@@ -124,7 +120,7 @@ def _error_node(plan: Any, exc: ValidationError) -> str | None:
     return None
 
 
-def _structure(model: PlanModel, fixed: Mapping[str, Any]) -> list[Violation]:
+def _structure(model: PlanModel, fixed: Mapping[str, Node]) -> list[Violation]:
     out: list[Violation] = []
     seen: set[str] = set(fixed)
     for n in model.nodes:
@@ -175,10 +171,8 @@ def find_cycle(deps: Mapping[str, list[str]]) -> list[str] | None:
     return None
 
 
-def _finish(plan: CompiledPlan, fixed: Mapping[str, Any]) -> CompiledPlan:
-    from harnesswam.skills.results import CompiledNode
-
-    kept = tuple(CompiledNode.from_node(n) for n in fixed.values())
+def _finish(plan: CompiledPlan, fixed: Mapping[str, Node]) -> CompiledPlan:
+    kept = tuple(fixed.values())
     return CompiledPlan(
         plan.instruction, plan.profile, plan.variables, kept + plan.nodes, plan.repairs, plan.assumptions
     )

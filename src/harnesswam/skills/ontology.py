@@ -335,3 +335,9 @@ _ONTOLOGY = Ontology(primitives=MappingProxyType(_primitives()), cognitive=Mappi
 def ontology() -> Ontology:
     """The shipped ontology P* (immutable)."""
     return _ONTOLOGY
+
+
+def binds(op: str) -> bool:
+    """Whether `op` is a cognitive operation that can bind the ?variables in its arguments (observe, search, bind)."""
+    cog = ontology().cognitive.get(op)
+    return cog is not None and cog.binds

@@ -24,13 +24,12 @@ import heapq
 from collections.abc import Mapping
 from typing import Any
 
-from harnesswam.skills.capabilities import CapabilityProfile, display_name
+from harnesswam.skills.capabilities import CapabilityProfile, fill_template
 from harnesswam.skills.conditions import Literal
 from harnesswam.skills.normalize import Work, unique_id
-from harnesswam.skills.ontology import EntityType, ontology, relation_for
+from harnesswam.skills.ontology import EntityType, binds, ontology, relation_for
 from harnesswam.skills.results import (
     Assumption,
-    CompiledNode,
     CompiledPlan,
     Infeasible,
     Repair,
@@ -41,6 +40,7 @@ from harnesswam.skills.results import (
 from harnesswam.skills.scene import SceneState
 from harnesswam.skills.schema import PlanModel
 from harnesswam.skills.world import World
+from harnesswam.state.graph import Node, Variable, is_ancestor
 
 V, R = ViolationCode, RepairKind
 _HOLDING_PREDICATES = frozenset({"holding", "free_gripper"})
@@ -72,12 +72,12 @@ def project(
         return Infeasible(tuple(sim.violations), model.instruction, profile.name)
     kept = [w for w in sim.works.values() if w.id not in sim.dropped]
     nodes = tuple(_compiled(w) for w in sorted(kept, key=lambda w: sim.topo[w.id]))
-    variables = tuple({"name": v.name, "type": v.type, "description": v.description} for v in model.variables)
+    variables = tuple(Variable(v.name, v.type, v.description) for v in model.variables)
     return CompiledPlan(model.instruction, profile.name, variables, nodes, tuple(sim.repairs), tuple(sim.assumptions))
 
 
-def _compiled(w: Work) -> CompiledNode:
-    return CompiledNode(
+def _compiled(w: Work) -> Node:
+    return Node(
         id=w.id,
         op=w.op,
         args=dict(w.args),
@@ -235,7 +235,7 @@ class _Sim:
         for d in w.deps:
             above |= self.binds_above.get(d, frozenset())
             dw = self.works.get(d)
-            if dw is not None and dw.kind == "cognitive" and _binds(dw.op):
+            if dw is not None and dw.kind == "cognitive" and binds(dw.op):
                 above |= {a[1:] for a in dw.args.values() if a.startswith("?")}
         self.binds_above[w.id] = frozenset(above)
         return self.binds_above[w.id]
@@ -247,7 +247,7 @@ class _Sim:
             prim = ontology().primitives[op]
             target = args.get("target", "")
             relation = relation_for(self.world.types[target]) if target in self.world.types else None
-            term = _fill(prim.term, {**args, "relation": relation or "at"})
+            term = fill_template(prim.term, {**args, "relation": relation or "at"})
             self.instances[key] = (
                 [x.substitute(args) for x in prim.pre],
                 [x.substitute(args) for x in prim.eff],
@@ -313,16 +313,11 @@ class _Sim:
             )
 
     def _is_ancestor(self, a: str, w: Work) -> bool:
-        floor, seen, stack = self.topo.get(a, -1), set(), list(w.deps)
-        while stack:
-            d = stack.pop()
-            if d == a:
-                return True
-            if d in seen or d not in self.works or self.topo.get(d, -1) < floor:
-                continue
-            seen.add(d)
-            stack.extend(self.works[d].deps)
-        return False
+        floor = self.topo.get(a, -1)
+        works, topo = self.works, self.topo
+        return is_ancestor(
+            a, w.deps, lambda d: works[d].deps if d in works else None, lambda d: topo.get(d, -1) < floor
+        )
 
     def _declared_effects(self, w: Work) -> None:
         for lit in w.eff:
@@ -477,18 +472,5 @@ class _Sim:
         return f"{lit} is false in the simulated state"
 
 
-def _binds(op: str) -> bool:
-    cog = ontology().cognitive.get(op)
-    return cog is not None and cog.binds
-
-
 def _show(args: Mapping[str, str]) -> str:
     return ", ".join(f"{k}={v}" for k, v in sorted(args.items()))
-
-
-def _fill(template: str, args: Mapping[str, str]) -> str:
-    text = template
-    for role, value in args.items():
-        shown = value if value.startswith("?") or role == "relation" else display_name(value)
-        text = text.replace("{" + role + "}", shown)
-    return text

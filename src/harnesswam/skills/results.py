@@ -6,11 +6,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+from harnesswam.state.graph import PLAN_FORMAT, Node, TaskGraph, Variable
 
 COMPILED_FORMAT = "harnesswam.compiled/v1"
 
@@ -98,57 +99,16 @@ class Assumption:
 
 
 @dataclass(frozen=True)
-class CompiledNode:
-    """A canonical node of an executable plan (the fields of `state.graph.Node`)."""
-
-    id: str
-    op: str
-    args: Mapping[str, str]
-    deps: tuple[str, ...]
-    kind: str  # "motor" | "cognitive"
-    pre: tuple[str, ...] = ()
-    eff: tuple[str, ...] = ()
-    term: str = ""
-    rec: str = ""
-    required: bool = True
-    prompt: str | None = None  # canonical WAM prompt; None for cognitive nodes and motor nodes on unbound variables
-    budget: int | None = None
-    origin: str = "plan"
-
-    @classmethod
-    def from_node(cls, node: Any) -> CompiledNode:
-        """The compiled form of a `state.graph.Node` (same fields; kind as its string)."""
-        values = {name: getattr(node, name) for name in _NODE_FIELDS}
-        return cls(**{**values, "args": dict(node.args), "kind": str(node.kind)})
-
-    def to_node(self) -> Any:
-        """This node as a `state.graph.Node`."""
-        from harnesswam.state.graph import Node, NodeKind
-
-        values = {name: getattr(self, name) for name in _NODE_FIELDS}
-        return Node(**{**values, "args": dict(self.args), "kind": NodeKind(self.kind)})
-
-    def to_json(self) -> dict[str, Any]:
-        """Every field in declaration order (the order of `state.graph.Node.to_json`)."""
-        values = {name: getattr(self, name) for name in _NODE_FIELDS}
-        return {
-            **values,
-            "args": dict(sorted(self.args.items())),
-            **{name: list(values[name]) for name in ("deps", "pre", "eff")},
-        }
-
-
-_NODE_FIELDS = tuple(f.name for f in dataclasses.fields(CompiledNode))
-
-
-@dataclass(frozen=True)
 class CompiledPlan:
-    """An executable plan G_exec: canonical nodes, the repairs made and the assumptions taken."""
+    """An executable plan G_exec: canonical task-graph nodes, the repairs made and the assumptions taken.
+
+    Every motor node whose arguments are bound carries its canonical WAM prompt; cognitive nodes and motor nodes on
+    unbound variables have prompt None (until re-projection after the binding)."""
 
     instruction: str
     profile: str  # capability profile name
-    variables: tuple[Mapping[str, str], ...]  # {"name", "type", "description"}
-    nodes: tuple[CompiledNode, ...]
+    variables: tuple[Variable, ...]
+    nodes: tuple[Node, ...]
     repairs: tuple[Repair, ...] = ()
     assumptions: tuple[Assumption, ...] = ()
 
@@ -156,15 +116,15 @@ class CompiledPlan:
     def executable(self) -> bool:
         return True
 
-    def node(self, node_id: str) -> CompiledNode:
+    def node(self, node_id: str) -> Node:
         return next(n for n in self.nodes if n.id == node_id)
 
     def to_plan(self) -> dict[str, Any]:
         """This plan as a raw plan document (re-projecting it returns it unchanged)."""
         return {
-            "format": "harnesswam.plan/v1",
+            "format": PLAN_FORMAT,
             "instruction": self.instruction,
-            "variables": [dict(v) for v in self.variables],
+            "variables": [v.to_json() for v in self.variables],
             "nodes": [n.to_json() for n in self.nodes],
         }
 
@@ -174,29 +134,15 @@ class CompiledPlan:
             "status": "executable",
             "instruction": self.instruction,
             "profile": self.profile,
-            "variables": [dict(v) for v in self.variables],
+            "variables": [v.to_json() for v in self.variables],
             "nodes": [n.to_json() for n in self.nodes],
             "repairs": [r.to_json() for r in self.repairs],
             "assumptions": [a.to_json() for a in self.assumptions],
         }
 
-    def to_nodes(self) -> list[Any]:
-        """The nodes as `state.graph.Node`s (for `TaskGraph.replace_suffix` after `reproject`)."""
-        return [n.to_node() for n in self.nodes]
-
-    def to_variables(self) -> list[Any]:
-        """The variables as `state.graph.Variable`s."""
-        from harnesswam.state.graph import Variable
-
-        return [Variable(v["name"], v["type"], v.get("description", "")) for v in self.variables]
-
-    def to_graph(self, bindings: Mapping[str, str] | None = None) -> Any:
+    def to_graph(self, bindings: Mapping[str, str] | None = None) -> TaskGraph:
         """A pending `TaskGraph` of this plan for the runtime (with `bindings` as its beta)."""
-        from harnesswam.state.graph import TaskGraph
-
-        return TaskGraph(
-            self.to_nodes(), self.to_variables(), bindings=dict(bindings or {}), instruction=self.instruction
-        )
+        return TaskGraph(self.nodes, self.variables, bindings=dict(bindings or {}), instruction=self.instruction)
 
 
 @dataclass(frozen=True)

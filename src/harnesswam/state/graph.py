@@ -27,6 +27,7 @@ from harnesswam.state.nodes import (
     diff,
     index_nodes,
     index_variables,
+    is_ancestor,
     parse_enum,
 )
 
@@ -43,6 +44,7 @@ __all__ = [
     "TaskGraph",
     "TransitionError",
     "Variable",
+    "is_ancestor",
 ]
 
 FORMAT = "harnesswam.graph/v1"

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import enum
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -203,6 +203,28 @@ def check_structure(nodes: Iterable[Node], variables: Mapping[str, Variable]) ->
     if seen != len(index):
         cyclic = [nid for nid, k in indegree.items() if k > 0]
         raise GraphError(f"the dependencies form a cycle through node(s) {cyclic[:10]}")
+
+
+def is_ancestor(
+    a: str,
+    deps: Iterable[str],
+    deps_of: Callable[[str], Iterable[str] | None],
+    prune: Callable[[str], bool] | None = None,
+) -> bool:
+    """Whether node `a` is reached from the dependencies `deps` of some node by following `deps_of` (None: not a
+    node of the graph); nodes for which `prune` is true are not looked through (iterative, each node once)."""
+    stack, seen = list(deps), set()
+    while stack:
+        d = stack.pop()
+        if d == a:
+            return True
+        if d in seen:
+            continue
+        seen.add(d)
+        nxt = deps_of(d)
+        if nxt is not None and (prune is None or not prune(d)):
+            stack.extend(nxt)
+    return False
 
 
 def _check_node_id(value: Any, what: str) -> None:
