@@ -96,3 +96,11 @@ def test_unreadable_profile_paths_are_user_errors(tmp_path: Path) -> None:
     bad.write_text("{not json")
     with pytest.raises(UserError, match="not valid JSON"):
         CapabilityProfile.load(bad)
+
+
+def test_a_profile_file_with_a_repeated_key_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "dup.json"
+    body = '"name": "a", "name": "b", "primitives": {"pick": {"prompt": "pick"}}'
+    path.write_text(f'{{"format": "{FORMAT}", {body}}}')
+    with pytest.raises(UserError, match="duplicate key 'name'"):
+        CapabilityProfile.load(path)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from harnesswam.errors import UserError
+from harnesswam.skills.jsonio import read_json
 
 FORMAT = "harnesswam.capabilities/v1"
 RELATIONS = ("in", "on")
@@ -158,19 +159,8 @@ class CapabilityProfile:
 
     @classmethod
     def load(cls, path: str | Path) -> CapabilityProfile:
-        """Read a profile file."""
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise UserError(f"capability profile not found: {p}") from None
-        except IsADirectoryError:
-            raise UserError(f"capability profile {p} is a directory, not a JSON file") from None
-        except OSError as exc:
-            raise UserError(f"capability profile {p} cannot be read: {exc.strerror or exc}") from None
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise UserError(f"{p}: not valid JSON ({exc})") from None
-        return cls.from_json(data, source=str(p))
+        """Read a profile file (strict JSON: a repeated key is an error naming it)."""
+        return cls.from_json(read_json(path, "capability profile"), source=str(path))
 
     @classmethod
     def scripted_tabletop(cls) -> CapabilityProfile:

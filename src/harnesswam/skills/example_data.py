@@ -37,6 +37,6 @@ def example_file(name: str, kind: str = "plan") -> Traversable:
 
 def load_example(name: str, kind: str = "plan") -> Any:
     """The parsed JSON of one example file."""
-    from harnesswam.skills.scene import parse_json
+    from harnesswam.skills.jsonio import parse_json
 
     return parse_json(example_file(name, kind).read_text(encoding="utf-8"), f"example {name} ({kind})")
