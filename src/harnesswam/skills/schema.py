@@ -16,9 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field, RootModel, StringConstraints,
 
 from harnesswam.skills.ontology import EntityType
 from harnesswam.skills.results import COMPILED_FORMAT, RepairKind, ViolationCode
+from harnesswam.state.graph import PLAN_FORMAT
 from harnesswam.types import DecisionKind, Outcome
 
-PLAN_FORMAT = "harnesswam.plan/v1"
 SCENE_FORMAT = "harnesswam.scene/v1"
 DECISION_FORMAT = "harnesswam.decision/v1"
 MAX_NODES = 100_000
@@ -82,7 +82,7 @@ class PlanNodeModel(_Strict):
 class PlanModel(_Strict):
     """A raw plan (harnesswam.plan/v1): what a reasoner proposes; also the format of reference decompositions."""
 
-    format: L["harnesswam.plan/v1"]
+    format: L[PLAN_FORMAT]
     instruction: Text = ""
     variables: Annotated[list[VariableModel], Field(max_length=1000)] = Field(default_factory=list)
     nodes: Annotated[list[PlanNodeModel], Field(max_length=MAX_NODES)]
@@ -107,7 +107,7 @@ class RelationModel(_Strict):
 class SceneModel(_Strict):
     """The scene state (harnesswam.scene/v1) a plan is checked against."""
 
-    format: L["harnesswam.scene/v1"]
+    format: L[SCENE_FORMAT]
     entities: Annotated[dict[EntityId, EntityModel], Field(max_length=10_000)]
     relations: Annotated[list[RelationModel], Field(max_length=100_000)] = Field(default_factory=list)
     holding: EntityId | None = None
@@ -148,7 +148,7 @@ class ViolationModel(_Strict):
 class ExecutableModel(_Strict):
     """An executable compiled plan."""
 
-    format: L["harnesswam.compiled/v1"]
+    format: L[COMPILED_FORMAT]
     status: L["executable"]
     instruction: Text
     profile: str
@@ -161,7 +161,7 @@ class ExecutableModel(_Strict):
 class InfeasibleModel(_Strict):
     """The infeasible verdict with its violations."""
 
-    format: L["harnesswam.compiled/v1"]
+    format: L[COMPILED_FORMAT]
     status: L["infeasible"]
     instruction: str
     profile: str
