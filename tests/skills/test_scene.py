@@ -5,10 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from harnesswam.errors import UserError
-from harnesswam.skills.ontology import EntityType
+from harnesswam.skills.ontology import EntityType, relation_for
 from harnesswam.skills.scene import SceneState
+from harnesswam.state.belief import SceneBelief, SceneFact
 
 
 def test_round_trip(scene: SceneState) -> None:
@@ -95,3 +98,68 @@ def test_to_json_validates_against_the_published_schema(scene: SceneState) -> No
     from harnesswam.skills.schema import json_schema
 
     Draft202012Validator(json_schema("scene")).validate(scene.to_json())
+
+
+# -- the scene of a belief ----------------------------------------------------------------------------------------
+
+_IDS = ("red_cube", "bowl", "plate", "top_drawer", "button", "table", "gripper")
+_TYPES = ("object", "bowl", "plate", "drawer", "button", "table", "banana", "Object")
+_VALUES = st.one_of(
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.text(max_size=300),
+)
+
+
+@st.composite
+def _belief_facts(draw: st.DrawFn) -> list[SceneFact]:
+    facts = []
+    for step in range(draw(st.integers(1, 25))):
+        subject = draw(st.sampled_from(_IDS))
+        predicate = draw(st.sampled_from(("type", "in", "on", "holding", "open", "presses", "visible", "color")))
+        obj = draw(st.sampled_from([i for i in _IDS if i != subject])) if predicate in ("in", "on") else None
+        value = {
+            "type": st.sampled_from(_TYPES),
+            "in": st.booleans(),
+            "on": st.booleans(),
+            "holding": st.booleans(),
+            "open": st.booleans(),
+            "presses": st.integers(0, 10**12),
+            "visible": st.booleans(),
+            "color": _VALUES,
+        }[predicate]
+        facts.append(SceneFact(subject, predicate, obj, draw(value), "observed", 1.0, (f"k{step}",), step))
+    return facts
+
+
+@settings(max_examples=300, deadline=None)
+@given(facts=_belief_facts())
+def test_the_scene_of_any_belief_is_a_scene_the_compiler_accepts(facts: list[SceneFact]) -> None:
+    belief = SceneBelief()
+    for fact in facts:
+        belief.update(fact)
+    scene = SceneState.from_belief(belief, {"target": "red_cube"})
+    assert SceneState.from_json(scene.to_json()) == scene
+    for rel in scene.relations:  # only objects are placed, each with the relation its place takes
+        assert scene.entities[rel.subject].type is EntityType.OBJECT
+        assert relation_for(scene.entities[rel.object].type) == rel.predicate
+
+
+def test_the_scene_of_a_belief_leaves_out_what_a_scene_cannot_say() -> None:
+    belief = SceneBelief()
+
+    def see(subject: str, predicate: str, obj: str | None, value: object, step: int) -> None:
+        belief.update(SceneFact(subject, predicate, obj, value, "observed", 1.0, (f"k{step}",), step))
+
+    see("red_cube", "type", None, "object", 0)
+    see("bowl", "type", None, "bowl", 0)
+    see("fruit", "type", None, "banana", 0)  # no such entity type
+    see("red_cube", "on", "bowl", True, 1)  # a bowl takes "in"
+    see("red_cube", "weight", None, 10**15, 1)  # an int the scene format does not admit
+    see("red_cube", "label", None, "x" * 500, 1)
+    see("red_cube", "color", None, "red", 1)
+    scene = SceneState.from_belief(belief)
+    assert set(scene.entities) == {"bowl", "red_cube"} and scene.relations == ()
+    assert dict(scene.entities["red_cube"].attributes) == {"color": "red"}
+    assert belief.value("red_cube", "on", "bowl") is True  # the belief keeps what the scene leaves out

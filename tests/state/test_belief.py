@@ -55,7 +55,7 @@ def test_occlusion_keeps_last_observed_facts():
     assert b.explain(("red_cube", "in", "top_drawer")) == ("k10",)
     assert b.value("red_cube", "visible") is False
     assert b.get("red_cube", "color").value == "red"
-    scene = b.to_scene_json()
+    scene = SceneState.from_belief(b).to_json()
     assert {"predicate": "in", "subject": "red_cube", "object": "top_drawer"} in scene["relations"]
     assert scene["entities"]["red_cube"]["state"] == {"visible": False}
 
@@ -179,12 +179,15 @@ def test_an_object_is_at_one_place_and_the_arm_holds_one_object():
     b.update(obs("blue_cube", "type", None, "object", 0))
     b.update(obs("red_cube", "in", "top_drawer", True, 10))
     b.update(obs("red_cube", "holding", None, True, 40))
-    assert b.to_scene_json()["holding"] == "red_cube" and b.to_scene_json()["relations"] == []
+    scene = SceneState.from_belief(b)
+    assert scene.holding == "red_cube" and scene.relations == ()
     b.update(obs("red_cube", "on", "plate", True, 60))
     assert b.value("red_cube", "holding") is False
     b.update(obs("blue_cube", "holding", None, True, 70))
-    assert b.to_scene_json()["holding"] == "blue_cube"
-    assert b.to_scene_json()["relations"] == [{"predicate": "on", "subject": "red_cube", "object": "plate"}]
+    assert SceneState.from_belief(b).to_json()["holding"] == "blue_cube"
+    assert SceneState.from_belief(b).to_json()["relations"] == [
+        {"predicate": "on", "subject": "red_cube", "object": "plate"}
+    ]
     b.update(obs("red_cube", "holding", None, True, 80))
     assert b.value("blue_cube", "holding") is False
 
@@ -205,7 +208,7 @@ def test_scene_json_shape():
     b.update(obs("top_drawer", "open", None, False, 3))
     b.update(obs("red_cube", "in", "top_drawer", True, 3))
     b.update(SceneFact("bottom_drawer", "type", None, "drawer", INF, 0.5, (), 3))
-    scene = b.to_scene_json({"target_drawer": "top_drawer"})
+    scene = SceneState.from_belief(b, {"target_drawer": "top_drawer"}).to_json()
     assert scene == {
         "format": "harnesswam.scene/v1",
         "entities": {
@@ -228,7 +231,7 @@ def test_scene_json_leaves_out_untyped_entities_and_state_a_type_does_not_have()
     b.update(obs("red_cube", "on", "mystery", True, 1))
     b.update(obs("plate", "open", None, True, 1))  # a plate has no open state in the scene
     b.update(obs("plate", "fill", None, 0.5, 1))  # a float stays in the belief only
-    scene = b.to_scene_json()
+    scene = SceneState.from_belief(b).to_json()
     assert "mystery" not in scene["entities"] and scene["relations"] == []
     assert scene["entities"]["plate"] == {"type": "plate", "state": {}, "attributes": {}}
     assert b.value("red_cube", "on", "mystery") is True and b.value("plate", "fill") == 0.5
@@ -241,7 +244,7 @@ def test_scene_json_is_a_valid_compiler_scene():
     b.update(obs("red_cube", "in", "top_drawer", True, 4))
     b.update(obs("red_cube", "on", "plate", True, 4))  # same-step contradiction: both stay true in the belief
     assert b.value("red_cube", "in", "top_drawer") is True and b.value("red_cube", "on", "plate") is True
-    scene = SceneState.from_json(b.to_scene_json({"target_drawer": "top_drawer"}))
+    scene = SceneState.from_belief(b, {"target_drawer": "top_drawer"})
     assert [(r.predicate, r.subject, r.object) for r in scene.relations] == [("on", "red_cube", "plate")]
     assert scene.bindings == {"target_drawer": "top_drawer"} and scene.holding is None
 
@@ -307,7 +310,7 @@ def test_json_round_trip_and_strict_reading():
     b.update(obs("red_cube", "in", "top_drawer", True, 5))  # rejected stale
     data = json.loads(json.dumps(b.to_json()))
     back = SceneBelief.from_json(data)
-    assert back == b and back.to_json() == b.to_json() and back.to_scene_json() == b.to_scene_json()
+    assert back == b and back.to_json() == b.to_json() and SceneState.from_belief(back) == SceneState.from_belief(b)
     data["facts"][0]["extra"] = 1
     with pytest.raises(BeliefError, match=r"unknown key\(s\) \['extra'\]"):
         SceneBelief.from_json(data)
@@ -375,7 +378,8 @@ def test_random_updates_round_trip_and_keep_invariants(facts):
         assert steps == sorted(steps)  # a key's facts only move forward in time
         if f.status is OBS:
             assert b.explain(f.key)
-    scene = SceneState.from_json(b.to_scene_json())  # always a scene the compiler accepts
+    scene = SceneState.from_belief(b)
+    assert SceneState.from_json(scene.to_json()) == scene  # always a scene the compiler accepts
     located = {r.subject for r in scene.relations}
     assert len(located) == len(scene.relations) and scene.holding not in located
 

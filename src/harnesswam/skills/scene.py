@@ -19,6 +19,7 @@ from harnesswam.errors import UserError
 from harnesswam.skills.jsonio import read_json
 from harnesswam.skills.ontology import EntityType, relation_for
 from harnesswam.skills.schema import SCENE_FORMAT, SceneModel, first_error
+from harnesswam.state.belief import HOLDING, LOCATIONS, TYPE, SceneBelief, SceneFact
 
 StateValue = bool | int | str | None
 STATE_KEYS: Mapping[str, frozenset[EntityType] | None] = MappingProxyType(
@@ -117,9 +118,64 @@ class SceneState:
         return cls(MappingProxyType(entities), tuple(relations), model.holding, MappingProxyType(dict(model.bindings)))
 
     @classmethod
+    def from_belief(cls, belief: SceneBelief, bindings: Mapping[str, str | None] | None = None) -> SceneState:
+        """The scene state of a belief: what the belief holds that a scene can say; the rest stays in the belief.
+
+        Entities: those with a known ``type`` fact naming an entity type, sorted. ``state``: ``visible`` when
+        known, and the state keys of its type (``open`` for drawers, ``presses`` for buttons), null when unknown.
+        ``attributes``: its other unary facts with a bool, int or str value the scene format admits (color,
+        shape, ...). ``relations``: per object, its latest accepted true ``in``/``on`` fact, when the place is a
+        typed entity that takes that relation (`relation_for`), sorted; ``holding``: the object whose latest
+        accepted true place fact is ``holding``, else null. ``bindings``: as given, sorted by variable, except those
+        naming an entity the scene does not have (the compiler then sees the variable unbound). The result
+        is always a scene `from_json` accepts (its JSON round-trips), whatever facts the belief was given.
+        """
+        types = {e.value for e in EntityType}
+        typed = {
+            e: EntityType(t) for e in belief.entities() if isinstance(t := belief.value(e, TYPE), str) and t in types
+        }
+        entities: dict[str, Entity] = {}
+        for eid, etype in typed.items():
+            state: dict[str, StateValue] = {k: None for k, types_ in STATE_KEYS.items() if types_ and etype in types_}
+            attributes: dict[str, StateValue] = {}
+            for fact in belief.query(subject=eid):
+                if fact.object is not None or fact.predicate in (TYPE, HOLDING):
+                    continue
+                if fact.predicate in STATE_KEYS:
+                    if fact.predicate in state or STATE_KEYS[fact.predicate] is None:
+                        state[fact.predicate] = fact.value
+                elif _admissible(fact.value):
+                    attributes[fact.predicate] = fact.value
+            state = dict(sorted(state.items()))
+            entities[eid] = Entity(eid, etype, MappingProxyType(state), MappingProxyType(attributes))
+        place: dict[str, SceneFact] = {}  # object -> its latest accepted true place fact
+        for f in belief.accepted_facts():
+            if f.value is True and (f.predicate in LOCATIONS or f.predicate == HOLDING) and f.subject in typed:
+                place.pop(f.subject, None)
+                place[f.subject] = f
+        relations, held = [], None
+        for subject, f in place.items():
+            if typed[subject] is not EntityType.OBJECT:
+                continue
+            if f.predicate == HOLDING:
+                held = subject
+            elif f.object in typed and relation_for(typed[f.object]) == f.predicate:
+                relations.append(Relation(f.predicate, subject, f.object))
+        relations.sort(key=lambda r: (r.predicate, r.subject, r.object))
+        ordered = {v: e for v, e in sorted((bindings or {}).items()) if e is None or e in entities}
+        return cls(MappingProxyType(entities), tuple(relations), held, MappingProxyType(ordered))
+
+    @classmethod
     def load(cls, path: str | Path) -> SceneState:
         """Read a scene file."""
         return cls.from_json(read_json(path, "scene"), source=str(path))
+
+
+def _admissible(value: Any) -> bool:
+    """Whether an attribute value fits the scene format (bool, int within +-10**9, str of at most 200 characters)."""
+    if type(value) is int:
+        return abs(value) <= 10**9
+    return type(value) is bool or (type(value) is str and len(value) <= 200)
 
 
 def _check_state(source: str, eid: str, etype: EntityType, key: str, value: StateValue) -> None:

@@ -21,6 +21,9 @@ other fact about it untouched. Location is exclusive: an object is at one place 
 ``in(x, c)``, ``on(x, s)`` or ``holding(x)``, and the single arm holds one object. Accepting a true place fact
 therefore submits, for each other current true place fact it excludes, an inferred ``false`` with the same step
 and evidence, under the same rules (so it never overrides an observation of the same step).
+
+The scene state the compiler checks plans against is derived from a belief by `skills.scene.SceneState.from_belief`
+(`state.task.TaskState.scene` calls it).
 """
 
 from __future__ import annotations
@@ -36,14 +39,11 @@ from harnesswam.errors import UserError
 from harnesswam.state._strict import as_list, check_keys
 
 FORMAT = "harnesswam.belief/v1"
-SCENE_FORMAT = "harnesswam.scene/v1"
 TYPE = "type"  # (entity, "type", None) -> entity type
 VISIBLE = "visible"  # (entity, "visible", None) -> bool
 HOLDING = "holding"  # (object, "holding", None) -> bool: the gripper holds the object
 LOCATIONS = frozenset({"in", "on"})  # (object, "in"|"on", container) -> bool
-STATE_PREDICATES = frozenset({"open", "presses", VISIBLE})  # unary predicates that go to an entity's scene state
-TYPE_STATE: Mapping[str, tuple[str, ...]] = {"drawer": ("open",), "button": ("presses",)}  # shown even if unknown
-Value = bool | int | float | str | None  # the scene state shows bool/int/str; floats stay in the belief
+Value = bool | int | float | str | None  # the scene state (`SceneState.from_belief`) shows bool/int/str only
 # value type and arity (binary: has an object) of the predicates the scene state gives meaning to
 KNOWN_PREDICATES: Mapping[str, tuple[type, bool]] = {
     TYPE: (str, False),
@@ -332,6 +332,10 @@ class SceneBelief:
         """All current facts, sorted by key."""
         return tuple(self._facts[k] for k in sorted(self._facts, key=_sort_key))
 
+    def accepted_facts(self) -> tuple[SceneFact, ...]:
+        """All current facts in the order they were accepted (oldest first)."""
+        return tuple(self._facts.values())
+
     def query(
         self,
         subject: str | None = None,
@@ -373,51 +377,7 @@ class SceneBelief:
     def __len__(self) -> int:
         return len(self._facts)
 
-    # -- scene state and JSON -----------------------------------------------------------------------------------
-
-    def to_scene_json(self, bindings: Mapping[str, str] | None = None) -> dict[str, Any]:
-        """The `harnesswam.scene/v1` scene state the compiler checks plans against.
-
-        Entities: those with a known ``type`` fact, sorted (an entity without one cannot be type-checked, so it
-        and its relations stay only in the belief). ``state``: ``visible`` when known, and the state predicates of
-        `TYPE_STATE` for its type (``open`` for drawers, ``presses`` for buttons), null when unknown.
-        ``attributes``: its other unary facts with a known bool/int/str value (color, shape, ...).
-        ``relations``: the true ``in``/``on`` facts between typed entities, at most one per subject, sorted;
-        ``holding``: the typed object whose ``holding`` fact is true, else null. Where the belief holds several
-        true places for one object (only when contradictory reports share a step), the latest accepted one is used.
-        ``bindings``: as given, sorted by variable.
-        """
-        typed = {e: t for e in self.entities() if isinstance(t := self.value(e, TYPE), str)}
-        entities = {}
-        for entity, etype in typed.items():
-            shown = TYPE_STATE.get(etype, ())
-            state: dict[str, Value] = dict.fromkeys(shown)
-            attributes: dict[str, Value] = {}
-            for fact in self.query(subject=entity):
-                if fact.object is not None or fact.predicate in (TYPE, HOLDING):
-                    continue
-                if fact.predicate == VISIBLE or fact.predicate in shown:
-                    state[fact.predicate] = fact.value
-                elif fact.predicate not in STATE_PREDICATES and type(fact.value) in (bool, int, str):
-                    attributes[fact.predicate] = fact.value
-            entities[entity] = {"type": etype, "state": dict(sorted(state.items())), "attributes": attributes}
-        place: dict[str, SceneFact] = {}  # subject -> its latest accepted true place fact
-        for f in self._facts.values():
-            if _is_place(f.key) and f.value is True and f.subject in typed and (f.object is None or f.object in typed):
-                place.pop(f.subject, None)
-                place[f.subject] = f
-        relations = sorted(
-            ({"predicate": f.predicate, "subject": f.subject, "object": f.object} for f in place.values() if f.object),
-            key=lambda r: (r["predicate"], r["subject"], r["object"]),
-        )
-        held = [f.subject for f in place.values() if f.predicate == HOLDING]
-        return {
-            "format": SCENE_FORMAT,
-            "entities": entities,
-            "relations": relations,
-            "holding": held[-1] if held else None,
-            "bindings": dict(sorted((bindings or {}).items())),
-        }
+    # -- JSON -----------------------------------------------------------------------------------
 
     def to_json(self) -> dict[str, Any]:
         """The lossless JSON form (`harnesswam.belief/v1`)."""
