@@ -77,15 +77,14 @@ def test_bad_attempts_are_refused(args, fragment):
 
 def test_binding_history_records_who_when_and_evidence():
     m = filled_memory()
-    assert m.binding("target_drawer") == "top_drawer" and m.binding("nope") is None
+    assert m.binding_history("nope") == ()
     history = m.binding_history("target_drawer")
     assert [(r.entity, r.step, r.source, r.evidence) for r in history] == [
         ("middle_drawer", 50, "n_find", ("k50",)),
         ("top_drawer", 120, "decision", ("k120",)),
     ]
     m.record_binding("other", None, 130, "decision", reason="bowl was not it")
-    assert m.bindings() == {"target_drawer": "top_drawer"}
-    assert len(m.binding_history("other")) == 2
+    assert [(r.entity, r.reason) for r in m.binding_history("other")] == [("bowl", ""), (None, "bowl was not it")]
 
 
 def test_revision_history():

@@ -10,6 +10,7 @@ pending suffix (`replace_suffix`). Ordering is deterministic: nodes keep plan or
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
@@ -41,6 +42,7 @@ __all__ = [
     "Node",
     "NodeKind",
     "NodeStatus",
+    "SuffixChange",
     "TaskGraph",
     "TransitionError",
     "Variable",
@@ -49,6 +51,16 @@ __all__ = [
 
 FORMAT = "harnesswam.graph/v1"
 PLAN_FORMAT = "harnesswam.plan/v1"
+
+
+@dataclass(frozen=True)
+class SuffixChange:
+    """What one `TaskGraph.replace_suffix` changed (ids in plan order)."""
+
+    replaced: tuple[str, ...]  # pending nodes removed or redefined
+    added: tuple[str, ...]  # new or redefined nodes of the suffix
+    superseded: tuple[str, ...]  # failed nodes newly given up on
+    unbound: tuple[str, ...]  # variables no longer declared, whose bindings were dropped
 
 
 class TaskGraph:
@@ -304,8 +316,8 @@ class TaskGraph:
 
     def replace_suffix(
         self, nodes: Iterable[Node], variables: Iterable[Variable] | None = None, supersede: Iterable[str] = ()
-    ) -> None:
-        """Replace every pending node by `nodes`; started nodes stay exactly as they are.
+    ) -> SuffixChange:
+        """Replace every pending node by `nodes`; started nodes stay exactly as they are. Returns what changed.
 
         `nodes` may repeat started nodes (they must then be identical; they keep their place) and may depend on
         them. Started nodes come first in their old order, then the new nodes in the given order. `variables`, if
@@ -341,11 +353,19 @@ class TaskGraph:
             if dead:
                 raise GraphError(f"node {n.id!r} depends on superseded node(s) {dead}, which will never be done")
         check_structure(merged.values(), new_vars)
+        old_pending = {nid: self._nodes[nid] for nid in self.pending()}
+        change = SuffixChange(
+            replaced=tuple(nid for nid, n in old_pending.items() if fresh.get(nid) != n),
+            added=tuple(nid for nid, n in fresh.items() if old_pending.get(nid) != n),
+            superseded=tuple(nid for nid in self._nodes if nid in new_superseded - self._superseded),
+            unbound=tuple(v for v in self._bindings if v not in new_vars),
+        )
         self._nodes = merged
         self._variables = new_vars
         self._status = {nid: self._status.get(nid, NodeStatus.PENDING) for nid in merged}
         self._bindings = {v: e for v, e in self._bindings.items() if v in new_vars}
         self._superseded = new_superseded
+        return change
 
     def _revised_variables(self, started: Iterable[Node], variables: Iterable[Variable] | None) -> dict[str, Variable]:
         if variables is None:

@@ -1,8 +1,9 @@
 """Task memory M^task (paper eq. memory): node attempts, retries, variable bindings with history, plan revisions.
 
 `TaskMemory` is an append-only log. A node whose attempt succeeded is completed and takes no further attempt
-(`HistoryInvarianceError`, as in the task graph). Bindings are recorded with who bound them, when and on which
-evidence; the graph enforces which rebindings are allowed, the memory keeps every one. The evidence store
+(`HistoryInvarianceError`, as in the task graph). Binding events are recorded with who bound them, when and on which
+evidence. The current binding beta has one owner, the task graph (which enforces which rebindings are allowed);
+the memory keeps the history of every event, and `state.task.TaskState` writes both. The evidence store
 M^evidence lives in `harnesswam.state.evidence` and is re-exported here.
 """
 
@@ -193,18 +194,6 @@ class TaskMemory:
         record = BindingRecord(variable, entity, step, source, tuple(evidence), reason)
         self._bindings.append(record)
         return record
-
-    def binding(self, variable: str) -> str | None:
-        """The entity the variable is currently bound to, or None."""
-        history = self.binding_history(variable)
-        return history[-1].entity if history else None
-
-    def bindings(self) -> dict[str, str]:
-        """The current bindings, in order of each variable's first binding."""
-        current: dict[str, str | None] = {}
-        for r in self._bindings:
-            current[r.variable] = r.entity
-        return {v: e for v, e in current.items() if e is not None}
 
     def binding_history(self, variable: str) -> tuple[BindingRecord, ...]:
         """Every binding event of the variable, oldest first."""
