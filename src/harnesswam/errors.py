@@ -1,5 +1,7 @@
 """Exceptions shared across packages; the CLI turns `UserError` into one line and exit code 2."""
 
+import os
+
 
 class HarnessError(Exception):
     """Base class of every error HarnessWAM raises on purpose."""
@@ -11,3 +13,12 @@ class UserError(HarnessError):
 
 class MissingDependencyError(UserError):
     """An optional extra is not installed; the message carries the exact install line."""
+
+
+class OutputExistsError(UserError):
+    """A command would replace an existing output; it does so only when asked (`--force`)."""
+
+    def __init__(self, path: object) -> None:
+        what = "already exists and is not empty" if os.path.isdir(str(path)) else "already exists"
+        super().__init__(f"{path} {what}; pass --force to replace it")
+        self.path = path

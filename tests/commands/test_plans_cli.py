@@ -176,7 +176,7 @@ def test_schema_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["schema", "compiled"]) == 0
     assert json.loads(capsys.readouterr().out)["$schema"] == "https://json-schema.org/draft/2020-12/schema"
     assert main(["schema", "graph"]) == 2
-    _one_line_error(capsys, "unknown schema 'graph'")
+    _one_line_error(capsys, "'graph' is not one of 'plan', 'scene', 'compiled', 'decision'")
 
 
 def test_demo_prints_a_summary_and_the_compiled_plan(capsys: pytest.CaptureFixture[str]) -> None:

@@ -103,7 +103,7 @@ def test_existing_output_and_bad_options_exit_2(tmp_path: Path, capsys: pytest.C
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--image-size", "15"]) == 2
     assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.gif")]) == 2
     err = capsys.readouterr().err
-    for words in ("at least 1", "not both", "unknown task family", "even number", ".mp4"):
+    for words in ("1..1000000", "not both", "unknown task family", "even number", ".mp4"):
         assert words in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["full"]
 

@@ -88,4 +88,4 @@ def test_eval_cli_prints_metrics_and_rejects_bad_input(trained, synthetic_datase
         == 2
     )
     assert main(["train-progress", "--data", str(synthetic_dataset), "--out", "/tmp/x.pt", "--encoder", "resnet"]) == 2
-    assert "--encoder must be one of" in capsys.readouterr().err
+    assert "'resnet' is not one of 'cnn', 'mobilenet', 'siglip'" in capsys.readouterr().err

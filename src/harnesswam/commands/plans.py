@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
-import json
+import enum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
+from harnesswam.commands._output import print_json
 from harnesswam.errors import UserError
+from harnesswam.skills.schema import MODELS
+
+SchemaName = enum.StrEnum("SchemaName", {name: name for name in MODELS})  # the published formats, for --help
 
 EXIT_INFEASIBLE = 3
 
@@ -42,16 +46,16 @@ def compile_command(
         first = result.violations[0]
         more = f" (and {len(result.violations) - 1} more)" if len(result.violations) > 1 else ""
         raise UserError(f"{plan}: invalid plan: {first.code.value}: {first.message}{more}")
-    print(json.dumps(result.to_json(), indent=2))
+    print_json(result.to_json())
     if not result.executable:
         raise typer.Exit(EXIT_INFEASIBLE)
 
 
-def schema_command(name: Annotated[str, typer.Argument(help="plan | scene | compiled | decision")]) -> None:
+def schema_command(name: Annotated[SchemaName, typer.Argument(help="The format.")]) -> None:
     """Print one JSON Schema."""
     from harnesswam.skills.schema import json_schema
 
-    print(json.dumps(json_schema(name), indent=2))
+    print_json(json_schema(name.value))
 
 
 def demo_command(
@@ -69,7 +73,7 @@ def demo_command(
     print(f"raw plan: {len(plan.get('nodes', []))} node(s), ops {[n.get('op') for n in plan.get('nodes', [])]}")
     for line in summary(result):
         print(line)
-    print(json.dumps(result.to_json(), indent=2))
+    print_json(result.to_json())
     if not result.executable:
         raise typer.Exit(EXIT_INFEASIBLE)
 
@@ -87,7 +91,7 @@ def diagnose_command(
     result = diagnose(
         read_json(plan, "plan"), read_json(reference, "reference"), SceneState.load(scene), _profile(capabilities)
     )
-    print(json.dumps(result.to_json(), indent=2))
+    print_json(result.to_json())
 
 
 def summary(result: Any) -> list[str]:

@@ -3,9 +3,7 @@ and `tasks` (the task registry, with measured statistics)."""
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -16,6 +14,8 @@ from harnesswam.errors import UserError
 
 DEMO_RETRIES = 2  # retries of a failed skill in demonstrations (failure segments followed by recoveries)
 MIN_IMAGE_SIZE = 16  # pixels (H.264 with yuv420p needs even sizes; the largest is envs.tabletop.env.MAX_IMAGE_SIZE)
+MAX_EPISODES = 1_000_000  # episodes of one `demos` run (the dataset stores every index as int64)
+MAX_SEED = 2**63 - 1  # seeds are stored as int64 in the episodes table
 
 
 def register(app: typer.Typer) -> None:
@@ -39,17 +39,21 @@ def select_tasks(tasks: str | None, family: str | None) -> list[str]:
         raise UserError("give either --tasks or --family, not both")
     if family:
         return [t.id for t in family_tasks(family)]
-    if tasks:
+    if tasks is not None:
         ids = [t.strip() for t in tasks.split(",") if t.strip()]
         if not ids:
-            raise UserError("--tasks needs at least one task id")
+            raise UserError(f"--tasks needs at least one task id, got {tasks!r}")
         return [get_task(t).id for t in ids]
     return list(TASKS)
 
 
-def _check_seed(seed: int) -> None:
+def _check_seed(seed: int, episodes: int = 1) -> None:
+    """Seeds seed .. seed + episodes - 1 must be non-negative int64 values (the dataset stores them)."""
     if seed < 0:
         raise UserError(f"--seed must be a non-negative integer, got {seed}")
+    if seed + episodes - 1 > MAX_SEED:
+        last = "" if episodes == 1 else f" (the last of {episodes} episodes uses seed + {episodes - 1})"
+        raise UserError(f"--seed must be at most {MAX_SEED - episodes + 1}{last}, got {seed}")
 
 
 def _check_image_size(size: int) -> None:
@@ -67,10 +71,10 @@ def _failures(enabled: bool, scale: float = 1.0) -> Any:
 
     from harnesswam.wam.scripted import FailureConfig
 
+    if not 0.0 <= scale < float("inf"):  # also rejects NaN; checked whether or not failures are on
+        raise UserError(f"--failure-scale must be a non-negative number, got {scale}")
     if not enabled:
         return FailureConfig.off()
-    if not scale >= 0.0:  # also rejects NaN
-        raise UserError(f"--failure-scale must be a non-negative number, got {scale}")
     rates = {f.name: getattr(FailureConfig(), f.name) * scale for f in fields(FailureConfig) if f.name != "enabled"}
     try:
         return FailureConfig(**rates)
@@ -92,31 +96,32 @@ def demos(
         ),
     ] = 1.0,
     image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing dataset at --out.")] = False,
 ) -> None:
     """Run reference decompositions across tasks and write the LeRobot v3 demonstration dataset."""
-    from harnesswam.data.paths import check_output_path
+    from harnesswam.data.lerobot_writer import check_dataset_output
 
-    if episodes < 1:
-        raise UserError(f"--episodes must be at least 1, got {episodes}")
-    _check_seed(seed)
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise UserError(f"--episodes must be in 1..{MAX_EPISODES}, got {episodes}")
+    _check_seed(seed, episodes)
     _check_image_size(image_size)
     ids = select_tasks(tasks, family)
     failure_config = _failures(failures, failure_scale)
-    check_output_path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise UserError(f"output {out} already exists and is not empty; choose a new directory")
-    done = _write_demos(out, ids, episodes, seed, failure_config, image_size)
+    check_dataset_output(out, force=force)
+    done = _write_demos(out, ids, episodes, seed, failure_config, image_size, force)
     print(f"wrote {episodes} episodes ({done} complete, all stages true) to {out}")
 
 
-def _write_demos(out: Path, ids: list[str], episodes: int, seed: int, failures: Any, image_size: int) -> int:
+def _write_demos(
+    out: Path, ids: list[str], episodes: int, seed: int, failures: Any, image_size: int, force: bool = False
+) -> int:
     """Write the dataset (atomically: nothing is left at or beside `out` if anything fails); return #complete."""
     from tqdm import tqdm
 
     from harnesswam.data.lerobot import LeRobotWriter
 
     done = 0
-    with LeRobotWriter(out, image_size=(image_size, image_size)) as writer:
+    with LeRobotWriter(out, image_size=(image_size, image_size), force=force) as writer:
         bar = tqdm(range(episodes), desc="demos", unit="episode", file=sys.stderr)
         for k in bar:
             task_id = ids[k % len(ids)]
@@ -157,10 +162,12 @@ def record(
     wrist: Annotated[bool, typer.Option("--wrist/--no-wrist", help="Put the wrist view beside the agent view.")] = True,
     failures: Annotated[bool, typer.Option("--failures/--no-failures", help="Inject the executor's failures.")] = False,
     image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing file at --out.")] = False,
 ) -> None:
     """Write a video of the reference episode of (task, seed)."""
     from harnesswam.data.paths import check_output_path
     from harnesswam.envs.tabletop.tasks import get_task
+    from harnesswam.errors import OutputExistsError
 
     task_id = get_task(task).id
     _check_seed(seed)
@@ -170,7 +177,11 @@ def record(
     if out.is_dir():
         raise UserError(f"--out {out} is a directory")
     check_output_path(out)
-    steps, stages = write_video(task_id, seed, out, wrist=wrist, failures=_failures(failures), image_size=image_size)
+    if out.exists() and not force:
+        raise OutputExistsError(out)
+    steps, stages = write_video(
+        task_id, seed, out, wrist=wrist, failures=_failures(failures), image_size=image_size, force=force
+    )
     print(f"wrote {out}: {steps} frames at 20 fps; {stages_line(stages)}")
 
 
@@ -182,39 +193,37 @@ def stages_line(stages: tuple[tuple[str, bool], ...]) -> str:
 
 
 def write_video(
-    task_id: str, seed: int, out: Path, *, wrist: bool, failures: Any, image_size: int
+    task_id: str, seed: int, out: Path, *, wrist: bool, failures: Any, image_size: int, force: bool = False
 ) -> tuple[int, tuple[tuple[str, bool], ...]]:
     """Render a reference episode into `out`; return the frame count and (stage name, value) pairs. The video is
-    written to a temporary file beside `out` and renamed when complete; on any exception or interrupt the
-    temporary file (and any parent directory created for it) is removed."""
+    written atomically (`harnesswam._io`: an existing `out` is replaced only with `force`); on any exception or
+    interrupt the temporary file and any parent directory created for it are removed."""
+    from harnesswam._io import atomic_output
     from harnesswam.data.paths import make_parent_dirs, remove_empty_dirs
 
     created = make_parent_dirs(out)
-    tmp: str | None = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".mp4", dir=out.parent)
-        os.close(fd)
-        steps, stages = _render_episode(task_id, seed, Path(tmp), wrist=wrist, failures=failures, image_size=image_size)
-        os.replace(tmp, out)
-        tmp = None
-        return steps, stages
+        with atomic_output(out, force=force) as tmp:
+            return _render_episode(task_id, seed, tmp, wrist=wrist, failures=failures, image_size=image_size)
     except OSError as exc:
+        remove_empty_dirs(created)
         raise UserError(f"cannot write {out} ({exc.strerror or exc})") from None
-    finally:
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
-            remove_empty_dirs(created)
+    except BaseException:
+        remove_empty_dirs(created)
+        raise
 
 
 def _render_episode(
     task_id: str, seed: int, path: Path, *, wrist: bool, failures: Any, image_size: int
 ) -> tuple[int, tuple[tuple[str, bool], ...]]:
     import imageio.v2 as imageio
+    from tqdm import tqdm
 
     from harnesswam.envs.tabletop.rollout import StepRecord, make_env_and_executor, run_reference
 
     env, executor = make_env_and_executor(task_id, seed, failures=failures, render=True, image_size=image_size)
     steps = 0
+    bar = tqdm(desc="record", unit="frame", file=sys.stderr)
     try:
         with imageio.get_writer(
             path,
@@ -233,11 +242,13 @@ def _render_episode(
                     frame = np.hstack([rec.obs.agent_rgb, rec.obs.wrist_rgb]) if wrist else rec.obs.agent_rgb
                     video.append_data(frame)
                     steps += 1
+                    bar.update()
             last = env.observe()
             video.append_data(np.hstack([last.agent_rgb, last.wrist_rgb]) if wrist else last.agent_rgb)
         names = [stage.name for stage in env.instance.stages]
         return steps + 1, tuple(zip(names, env.subtask_status(), strict=True))
     finally:
+        bar.close()
         env.close()
 
 
@@ -253,18 +264,24 @@ def tasks_command(
     seeds: Annotated[int, typer.Option("--seeds", help="--stats: reference episodes per task (seeds 0..N-1).")] = 5,
 ) -> None:
     """List tasks (id, family, K, budget, history-dependent fraction of seed 0); with --stats, measure them."""
-    import json
+    from tqdm import tqdm
+
+    from harnesswam.commands._output import print_json
 
     if samples < 1 or seeds < 1:
         raise UserError(f"--samples and --seeds must be at least 1, got {samples} and {seeds}")
     ids = select_tasks(tasks, family)
     n_samples, n_seeds = (samples, seeds) if stats else (1, 0)
-    rows = [task_row(t, samples=n_samples, seeds=n_seeds) for t in ids]
+    bar = tqdm(ids, desc="tasks --stats", unit="task", file=sys.stderr, disable=not stats)
+    rows = []
+    for t in bar:
+        bar.set_postfix_str(t.split("/")[-1])
+        rows.append(task_row(t, samples=n_samples, seeds=n_seeds))
     summary = stats_summary(rows) if stats else None
     if json_out:
         doc = {"format": TASKS_FORMAT, "stats": stats, "samples": n_samples, "seeds": n_seeds, "tasks": rows,
                "summary": summary}  # fmt: skip
-        print(json.dumps(doc, indent=2))
+        print_json(doc)
         return
     print(_tasks_table(rows, stats))
     if summary is None:

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from harnesswam._io import atomic_write_bytes, make_temp_dir, publish_dir
 from harnesswam._optional import require
 from harnesswam.data.lerobot import (
     ACTION_KEY,
@@ -31,7 +31,22 @@ from harnesswam.data.lerobot import (
     features,
 )
 from harnesswam.data.paths import check_output_path, make_parent_dirs, remove_empty_dirs
-from harnesswam.errors import UserError
+from harnesswam.errors import OutputExistsError, UserError
+
+
+def check_dataset_output(root: str | Path, *, force: bool = False, option: str = "--out") -> Path:
+    """Raise UserError unless a new dataset can be written at ``root``: a creatable path that is not a file, and
+    empty or absent unless ``force`` (which replaces only an existing LeRobot dataset, never another directory)."""
+    check_output_path(root, option)
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise UserError(f"{option} {root} is a file; a dataset is a directory")
+    if root.is_dir() and any(root.iterdir()):
+        if not force:
+            raise OutputExistsError(root)
+        if not (root / "meta" / "info.json").is_file():
+            raise UserError(f"{option} {root} is not empty and not a LeRobot dataset; --force replaces only a dataset")
+    return root
 
 
 class _Stats:
@@ -61,8 +76,10 @@ class _Stats:
 class LeRobotWriter:
     """Streams episodes into a new LeRobot v3.0 dataset at `root`.
 
-    Atomic: everything is written into a temporary directory beside `root` and renamed to `root` by `close()`;
-    `abort()` (or an exception inside a `with` block) removes it, so an interrupted run leaves no half dataset."""
+    Atomic: everything is written into a temporary directory beside `root` and renamed to `root` by `close()`
+    (`harnesswam._io.publish_dir`; an existing dataset is replaced only with `force`); `abort()` (or an exception
+    inside a `with` block) removes it, so an interrupted run leaves no half dataset. Directories and files get
+    the permissions the umask gives."""
 
     def __init__(
         self,
@@ -71,18 +88,17 @@ class LeRobotWriter:
         fps: int = FPS,
         robot_type: str = "harnesswam_tabletop",
         crf: int = 18,
+        force: bool = False,
     ) -> None:
-        check_output_path(root)
-        self.root = Path(root)
-        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
-            raise UserError(f"output {self.root} already exists and is not empty; choose a new directory")
+        self.root = check_dataset_output(root, force=force)
+        self.force = force
         h, w = image_size
         if h % 2 or w % 2 or h < 16 or w < 16:
             raise UserError(f"image size {image_size} must be even and at least 16 pixels (H.264, yuv420p)")
         self.image_size, self.fps, self.robot_type, self.crf = (h, w), fps, robot_type, crf
         self._created = make_parent_dirs(self.root)
         try:
-            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.", suffix=".partial", dir=self.root.parent))
+            self._tmp = make_temp_dir(self.root.parent, prefix=f".{self.root.name}.", suffix=".partial")
         except OSError as exc:
             remove_empty_dirs(self._created)
             raise UserError(f"cannot write the dataset beside {self.root} ({exc.strerror or exc})") from None
@@ -248,9 +264,7 @@ class LeRobotWriter:
         try:
             self._finish_files()
             self._write_meta()
-            if self.root.exists():
-                self.root.rmdir()  # empty (checked at construction)
-            self._tmp.rename(self.root)
+            publish_dir(self._tmp, self.root, force=self.force)
         except BaseException:
             self.abort()
             raise
@@ -329,7 +343,7 @@ def _tasks_table(pa: Any, tasks: Mapping[str, int]) -> Any:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    atomic_write_bytes(path, (json.dumps(data, indent=2, allow_nan=False) + "\n").encode("utf-8"))
 
 
 def segments_valid(segments: Sequence[Segment], length: int) -> None:

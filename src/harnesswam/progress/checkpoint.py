@@ -3,16 +3,15 @@ state dict), prompt vocabulary and its text embeddings, label config, split, met
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from harnesswam._io import atomic_write
 from harnesswam._optional import require
 from harnesswam.errors import UserError
 from harnesswam.progress.model import ProgressModelConfig, ProgressNet
-from harnesswam.progress.text import TextKind
+from harnesswam.progress.text import MINILM_DIM, TextKind
 
 torch = require("torch", "train")
 
@@ -29,20 +28,10 @@ class LoadedCheckpoint:
     record: dict[str, Any]  # everything else stored: labels, split, metrics, train config, dataset, epoch
 
 
-def atomic_save(obj: Any, path: Path) -> None:
-    """torch.save to a temp file beside ``path`` and rename it into place."""
+def atomic_save(obj: Any, path: Path, *, force: bool = False) -> None:
+    """torch.save ``obj`` to ``path`` atomically (`harnesswam._io`); an existing file is replaced only with force."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a checkpoint gets a normal file's permissions
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda tmp: torch.save(obj, tmp), force=force)
 
 
 def save_checkpoint(
@@ -50,9 +39,12 @@ def save_checkpoint(
     model: ProgressNet,
     text_table: torch.Tensor | None,
     state: dict[str, torch.Tensor] | None = None,
+    *,
+    force: bool = False,
     **record: Any,
 ) -> None:
-    """Write a loadable checkpoint atomically (``state``: head weights to store instead of the model's current)."""
+    """Write a loadable checkpoint atomically (``state``: head weights to store instead of the model's current;
+    an existing file is replaced only with ``force``)."""
     atomic_save(
         {
             "format": FORMAT,
@@ -62,26 +54,74 @@ def save_checkpoint(
             **record,
         },
         path,
+        force=force,
     )
 
 
 def load_checkpoint(path: Path | None = None) -> LoadedCheckpoint:
-    """Read a checkpoint (None: the shipped tabletop checkpoint) and rebuild its model in eval mode."""
+    """Read a checkpoint (None: the shipped tabletop checkpoint) and rebuild its model in eval mode. Anything that
+    is not a checkpoint this module wrote raises one UserError line saying what is wrong with the file."""
     path = Path(path) if path is not None else SHIPPED
     if not path.is_file():
         raise UserError(f"progress checkpoint not found: {path}")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a truncated or foreign file: say which
-        raise UserError(f"{path} is not a readable progress checkpoint ({type(exc).__name__}: {exc})") from exc
+    except Exception:  # torch's message proposes unsafe loading (weights_only=False): never pass it on
+        raise _foreign(path, "not a readable torch file (truncated, or written by another program)") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise UserError(f"{path} is not a progress checkpoint (expected format {FORMAT!r})")
-    config = ProgressModelConfig.from_json(data["model_config"])
-    model = ProgressNet(config)
-    model.load_head_state_dict(data["state_dict"])
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise _foreign(path, f"format is {found!r}, expected {FORMAT!r}")
+    for key in ("model_config", "state_dict"):
+        if key not in data:
+            raise _foreign(path, f"{key!r} is missing")
+    try:
+        config = ProgressModelConfig.from_json(data["model_config"])
+        model = ProgressNet(config)
+    except UserError:  # e.g. the encoder's weights package is not installed: that message is the right one
+        raise
+    except Exception as exc:
+        raise _foreign(path, f"bad model_config ({_reason(exc)})") from None
+    state = data["state_dict"]
+    problem = _state_problem(model, state)
+    if problem:
+        raise _foreign(path, problem)
+    model.load_head_state_dict(state)
     model.eval()
     table = data.get("text_table")
-    if config.text is TextKind.MINILM and table is None:
-        raise UserError(f"{path}: a MiniLM checkpoint must store the text embeddings of its vocabulary")
+    if config.text is TextKind.MINILM:
+        if table is None:
+            raise _foreign(path, "a MiniLM checkpoint must store the text embeddings of its vocabulary")
+        if not isinstance(table, torch.Tensor) or tuple(table.shape) != (len(config.vocab), MINILM_DIM):
+            shape = tuple(table.shape) if isinstance(table, torch.Tensor) else type(table).__name__
+            raise _foreign(path, f"text_table is {shape}, expected ({len(config.vocab)}, {MINILM_DIM})")
     record = {k: v for k, v in data.items() if k not in ("format", "model_config", "state_dict", "text_table")}
     return LoadedCheckpoint(model=model, text_table=table, record=record)
+
+
+def _foreign(path: Path, why: str) -> UserError:
+    return UserError(f"{path}: not a HarnessWAM checkpoint: {why}")
+
+
+def _reason(exc: Exception) -> str:
+    if isinstance(exc, KeyError):
+        return f"key {exc.args[0]!r} is missing"
+    first = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {first[0]}" if first else type(exc).__name__
+
+
+def _state_problem(model: ProgressNet, state: Any) -> str | None:
+    """What keeps ``state`` from loading into ``model`` (one phrase), or None."""
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        return "state_dict is not a mapping of tensors"
+    expected = model.head_state_dict()
+    missing = [k for k in expected if k not in state]
+    unexpected = [k for k in state if k not in expected]
+    if missing:
+        return f"{len(missing)} weights are missing (first {missing[0]!r})"
+    if unexpected:
+        return f"{len(unexpected)} weights do not belong to its model_config (first {unexpected[0]!r})"
+    for key, want in expected.items():
+        if tuple(state[key].shape) != tuple(want.shape):
+            got, need = tuple(state[key].shape), tuple(want.shape)
+            return f"weight {key!r} has shape {got}, its model_config needs {need}"
+    return None

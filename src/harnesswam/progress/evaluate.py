@@ -22,6 +22,7 @@ from harnesswam.progress.data import (
 )
 from harnesswam.progress.encoders import to_tensor
 from harnesswam.progress.events import MilestoneConfig, MilestoneDetector, ProgressEstimate
+from harnesswam.progress.kinds import Split
 from harnesswam.progress.model import ProgressNet
 from harnesswam.types import EventKind
 
@@ -94,7 +95,10 @@ def load_frame_store(
     enc = model.config.encoder
     path = None if cache is None else cache / f"{fingerprint}-{enc.kind.value}-{enc.image_size}-{enc.grid}.pt"
     if path is not None and path.is_file():
-        data = torch.load(path, weights_only=True)
+        try:
+            data = torch.load(path, weights_only=True)
+        except Exception:  # torch's message proposes unsafe loading: never pass it on
+            raise UserError(f"{path}: not a readable frame cache; delete it to re-encode") from None
         store = FrameStore(inputs=data["inputs"], offsets={int(k): int(v) for k, v in data["offsets"].items()})
         if not set(episodes) <= set(store.offsets):
             raise UserError(f"{path} does not hold every episode needed; delete it to re-encode")
@@ -102,7 +106,8 @@ def load_frame_store(
     with tqdm(total=len(episodes), desc="encode frames", unit="ep", disable=not show_progress) as bar:
         store = build_frame_store(ds, episodes, store_encoder(model), progress=bar.update)
     if path is not None:
-        atomic_save({"inputs": store.inputs, "offsets": {str(k): v for k, v in store.offsets.items()}}, path)
+        store_json = {"inputs": store.inputs, "offsets": {str(k): v for k, v in store.offsets.items()}}
+        atomic_save(store_json, path, force=True)  # a cache: another run may have written the same file meanwhile
     return store
 
 
@@ -221,26 +226,43 @@ def progress_metrics(
 def evaluate_checkpoint(
     data: Path,
     ckpt: Path | None,
-    split: str = "test",
+    split: Split | str = Split.AUTO,
     milestones: MilestoneConfig | None = None,
     tolerance: int = 10,
     show_progress: bool = False,
     cache_dir: Path | None = None,
+    notify: Callable[[str], None] | None = None,
 ) -> ProgressMetrics:
-    """Metrics of a checkpoint on a dataset: its stored held-out split ("test"/"val") or every episode ("all")."""
+    """Metrics of a checkpoint on a dataset: its stored split ("test"/"val"/"train", its own dataset only), every
+    episode ("all"), or "auto": the test split on the checkpoint's own dataset, else every episode (``notify``
+    receives a line saying which was chosen)."""
+    try:
+        split = Split(split)
+    except ValueError:
+        raise UserError(f"--split must be one of {[s.value for s in Split]}, got {split!r}") from None
     loaded = load_checkpoint(ckpt)
     ds, segments = read_segments(Path(data))
-    if split in ("test", "val", "train"):
-        if loaded.record.get("dataset", {}).get("fingerprint") != segments_fingerprint(segments):
-            raise UserError(
-                f"--split {split}: {data} is not the dataset this checkpoint was trained on; "
-                "use --split all on a separate dataset"
+    own = loaded.record.get("dataset", {}).get("fingerprint") == segments_fingerprint(segments)
+    if split is Split.AUTO:
+        split = Split.TEST if own else Split.ALL
+        if notify is not None:
+            notify(
+                f"evaluating the checkpoint's held-out test episodes of {data}"
+                if own
+                else f"{data} is not this checkpoint's training dataset: evaluating all of its episodes"
             )
-        episodes = set(loaded.record["split"][split])
-    elif split == "all":
+    if split is Split.ALL:
         episodes = {s.episode for s in segments}
+    elif not own:
+        raise UserError(
+            f"--split {split.value}: {data} is not the dataset this checkpoint was trained on, so it has no "
+            f"{split.value} split there; use --split all (the default picks it) on a separate dataset"
+        )
     else:
-        raise UserError(f"--split must be test, val, train or all, got {split!r}")
+        stored = loaded.record.get("split")
+        if not isinstance(stored, dict) or split.value not in stored:
+            raise UserError(f"{ckpt}: the checkpoint stores no {split.value!r} split")
+        episodes = set(stored[split.value])
     segs = [s for s in segments if s.episode in episodes]
     model = loaded.model
     unknown = sorted({s.prompt for s in segs} - set(model.config.vocab))

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from harnesswam._optional import require
-from harnesswam.errors import UserError
+from harnesswam.data.paths import check_output_path
+from harnesswam.errors import OutputExistsError, UserError
 from harnesswam.progress.checkpoint import atomic_save, save_checkpoint
 from harnesswam.progress.data import (
     FrameStore,
@@ -22,7 +23,7 @@ from harnesswam.progress.data import (
     read_segments,
     split_episodes,
 )
-from harnesswam.progress.encoders import EncoderKind
+from harnesswam.progress.encoders import EncoderKind, mobilenet_weights_path
 from harnesswam.progress.evaluate import (
     ProgressMetrics,
     load_frame_store,
@@ -38,6 +39,8 @@ from harnesswam.progress.text import MiniLMEmbedder, TextKind, build_vocab
 
 torch = require("torch", "train")
 tqdm = require("tqdm", "train").tqdm
+
+MIN_IMAGE_SIZE, MAX_IMAGE_SIZE = 16, 1024  # encoder input resolution (pixels)
 
 
 @dataclass(frozen=True)
@@ -169,9 +172,14 @@ def train_progress(
     resume: bool = False,
     cache_dir: Path | None = None,
     show_progress: bool = True,
+    force: bool = False,
 ) -> TrainResult:
-    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``."""
+    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``; an existing
+    ``out`` (or a saved run beside it) is replaced only with ``force``, or continued with ``resume``."""
     t0 = time.time()
+    out = Path(out)
+    check_train_config(config)
+    check_train_output(out, resume=resume, force=force)
     torch.set_num_threads(config.threads)
     run = _prepare(data, config, cache_dir)
     config, model = run.config, run.model
@@ -222,6 +230,7 @@ def train_progress(
             metrics={"val": state["best_metrics"]},
             epoch=state["best_epoch"],
             history=state["history"],
+            force=True,
         )
         atomic_save(
             {
@@ -233,6 +242,7 @@ def train_progress(
                 "train_config": config.to_json(),
             },
             _resume_path(out),
+            force=True,
         )
     return TrainResult(
         checkpoint=out,
@@ -242,11 +252,45 @@ def train_progress(
     )
 
 
+def check_train_config(config: TrainConfig) -> None:
+    """Raise UserError naming the first option that cannot train (checked before any data is read)."""
+    if not (math.isfinite(config.lr) and config.lr > 0):
+        raise UserError(f"--lr must be a positive number, got {config.lr}")
+    if not MIN_IMAGE_SIZE <= config.image_size <= MAX_IMAGE_SIZE:
+        raise UserError(f"--image-size must be in {MIN_IMAGE_SIZE}..{MAX_IMAGE_SIZE} pixels, got {config.image_size}")
+    if config.epochs < 1 or config.threads < 1:
+        raise UserError(f"--epochs and --threads must be at least 1, got {config.epochs} and {config.threads}")
+    if config.failed_fraction is not None and not 0.0 <= config.failed_fraction <= 1.0:
+        raise UserError(f"--failed-fraction must be in [0, 1], got {config.failed_fraction}")
+    if config.encoder is EncoderKind.MOBILENET:
+        mobilenet_weights_path()  # a missing weights package says how to install it now, not after the data loads
+
+
+def check_train_output(out: Path, *, resume: bool, force: bool) -> None:
+    """Raise UserError unless ``out`` can take the checkpoint: a creatable path, not a directory, not an existing
+    file (unless ``force`` or ``resume``), and no saved run beside it that would be lost."""
+    check_output_path(out)
+    if out.is_dir():
+        raise UserError(f"--out {out} is a directory; name the checkpoint file to write")
+    if resume or force:
+        return
+    if out.exists():
+        raise OutputExistsError(out)
+    if _resume_path(out).exists():
+        saved = _resume_path(out)
+        raise UserError(f"--out {out}: a saved run {saved} exists; continue it with --resume or pass --force")
+
+
 def _load_resume(out: Path, fingerprint: str, config: TrainConfig) -> dict[str, Any]:
     path = _resume_path(out)
     if not path.is_file():
         raise UserError(f"--resume: no training state at {path} (start without --resume)")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # torch's message proposes unsafe loading: never pass it on
+        raise UserError(f"--resume: {path} is not a readable training state") from None
+    if not isinstance(state, dict) or "fingerprint" not in state or "train_config" not in state:
+        raise UserError(f"--resume: {path} is not a HarnessWAM training state")
     if state["fingerprint"] != fingerprint:
         raise UserError(f"--resume: {path} was trained on a different dataset")
     stored = {k: v for k, v in state["train_config"].items() if k != "epochs"}

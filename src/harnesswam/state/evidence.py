@@ -14,15 +14,14 @@ from __future__ import annotations
 import enum
 import hashlib
 import json
-import os
 import pickle
-import tempfile
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harnesswam._io import atomic_output
 from harnesswam.errors import UserError
 
 FORMAT = "harnesswam.evidence/v1"
@@ -224,15 +223,8 @@ class EvidenceStore:
     def _write(self, evidence_id: str, payload: Any) -> None:
         assert self.spill_dir is not None
         self.spill_dir.mkdir(parents=True, exist_ok=True)
-        path = self._path(evidence_id)
-        fd, tmp = tempfile.mkstemp(dir=self.spill_dir, prefix=".spill-", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                pickle.dump((evidence_id, payload), fh, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_output(self._path(evidence_id), force=True) as tmp, tmp.open("wb") as fh:  # a stale file is ours
+            pickle.dump((evidence_id, payload), fh, protocol=pickle.HIGHEST_PROTOCOL)
         self._on_disk.add(evidence_id)
 
     def _read(self, evidence_id: str) -> Any:
