@@ -48,8 +48,12 @@ def test_demos_writes_a_readable_dataset_with_skill_segments(tmp_path: Path, cap
             str(SIZE),
         ]
     )
-    assert code == 0, capsys.readouterr().err
-    assert "wrote 2 episodes (2 complete" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "wrote 2 episodes (2 complete" in captured.out
+    assert "demos: 100%" in captured.err and "2/2" in captured.err, "a progress bar"
+    assert out.stat().st_mode & 0o777 == 0o777 & ~_umask(), "the dataset root has a normal directory's mode"
+    assert all(p.stat().st_mode & 0o777 == 0o666 & ~_umask() for p in out.rglob("*.mp4"))
     ds = LeRobotDataset(out)
     assert len(ds.episodes) == 2 and ds.fps == 20
     for i, (task_id, seed) in enumerate([(TASK, 3), ("tabletop/counting-press-v0", 4)]):
@@ -66,18 +70,38 @@ def test_demos_writes_a_readable_dataset_with_skill_segments(tmp_path: Path, cap
         assert np.abs(np.diff(frames.state[:, :7], axis=0)).max() < 0.2, "joint states are a continuous trajectory"
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["total_frames"] == sum(e.length for e in ds.episodes)
+    before = sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*"))
+    assert main(["demos", "--episodes", "1", "--out", str(out), "--image-size", str(SIZE)]) == 2
+    _one_line_error(capsys, f"{out} already exists and is not empty; pass --force to replace it")
+    assert sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*")) == before, "nothing rewritten"
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 @pytest.mark.slow
 def test_record_writes_a_side_by_side_video(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "videos" / "refill.mp4"
-    assert main(["record", "--task", TASK, "--seed", "0", "--out", str(out), "--image-size", str(SIZE)]) == 0
-    printed = capsys.readouterr().out
+    args = ["record", "--task", TASK, "--seed", "0", "--out", str(out), "--image-size", str(SIZE)]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    printed = captured.out
+    assert "record: " in captured.err and "frame/s" in captured.err, "a progress bar"
+    assert out.stat().st_mode & 0o777 == 0o666 & ~_umask(), "a normal file's mode, not mkstemp's 0600"
     names = [st.name for st in get_task(TASK).sample(np.random.default_rng(0)).stages]
     assert f"stages: {len(names)}/{len(names)} met (" + ", ".join(f"{n} ✓" for n in names) + ")" in printed
     frames = read_video(out, 0, 10_000)
     assert len(frames) == int(printed.split(": ")[1].split()[0]) and frames[0].shape == (SIZE, 2 * SIZE, 3)
     assert list(out.parent.iterdir()) == [out], "no temporary file left behind"
+    out.write_bytes(b"the user's own video")
+    assert main(args) == 2
+    _one_line_error(capsys, f"{out} already exists; pass --force to replace it")
+    assert out.read_bytes() == b"the user's own video"
+    assert main([*args, "--force"]) == 0
+    assert len(read_video(out, 0, 10_000)) == len(frames) and list(out.parent.iterdir()) == [out]
 
 
 def test_unknown_task_exits_2_with_a_suggestion(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -149,8 +173,10 @@ def test_image_size_is_bounded(tmp_path: Path, capsys: pytest.CaptureFixture, si
     assert list(tmp_path.iterdir()) == []
 
 
-def _terminate_when_temp_appears(args: list[str], workdir: Path, pattern: str) -> subprocess.CompletedProcess:
-    """Start `python -m harnesswam.cli ARGS`, send SIGTERM once a temporary output matching `pattern` exists."""
+def _terminate_when_temp_appears(
+    args: list[str], workdir: Path, pattern: str, sig: int = signal.SIGTERM
+) -> subprocess.CompletedProcess:
+    """Start `python -m harnesswam.cli ARGS`, send `sig` once a temporary output matching `pattern` exists."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "harnesswam.cli", *args],
         cwd=workdir,
@@ -166,7 +192,7 @@ def _terminate_when_temp_appears(args: list[str], workdir: Path, pattern: str) -
         time.sleep(0.05)
     time.sleep(1.0)  # well inside the episode: frames are being written
     assert proc.poll() is None, "finished before it could be interrupted"
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=60)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
@@ -175,8 +201,16 @@ def _terminate_when_temp_appears(args: list[str], workdir: Path, pattern: str) -
 def test_sigterm_during_record_leaves_no_temporary_file(tmp_path: Path) -> None:
     args = ["record", "--task", "tabletop/occlusion-search-two-v0", "--out", "videos/y.mp4", "--image-size", "64"]
     done = _terminate_when_temp_appears(args, tmp_path, ".y.*.mp4")
-    assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+    assert done.returncode == 143 and "Traceback" not in done.stderr, (done.returncode, done.stderr)
     assert list(tmp_path.rglob("*")) == [], "no temporary file, no half video, no directory created for it"
+
+
+@pytest.mark.slow
+def test_sigint_during_record_exits_130_and_leaves_no_temporary_file(tmp_path: Path) -> None:
+    args = ["record", "--task", "tabletop/occlusion-search-two-v0", "--out", "videos/y.mp4", "--image-size", "64"]
+    done = _terminate_when_temp_appears(args, tmp_path, ".y.*.mp4", signal.SIGINT)
+    assert done.returncode == 130 and "Traceback" not in done.stderr, (done.returncode, done.stderr)
+    assert list(tmp_path.rglob("*")) == []
 
 
 @pytest.mark.slow
@@ -193,7 +227,7 @@ def test_sigterm_during_demos_leaves_no_partial_dataset(tmp_path: Path) -> None:
         "tabletop/occlusion-search-v0",
     ]
     done = _terminate_when_temp_appears(args, tmp_path, ".ds.*.partial")
-    assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+    assert done.returncode == 143 and "Traceback" not in done.stderr, (done.returncode, done.stderr)
     assert list(tmp_path.rglob("*")) == [], "no partial dataset left"
 
 
@@ -230,7 +264,9 @@ def test_tasks_stats_measures_history_over_samples_and_the_budget_against_refere
     from harnesswam.envs.tabletop.rollout import run_episode
 
     assert main(["tasks", "--tasks", TASK, "--stats", "--samples", "6", "--seeds", "2", "--json"]) == 0
-    doc = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    assert "tasks --stats: 100%" in captured.err, "a progress bar"
+    doc = json.loads(captured.out, parse_constant=_reject_constant)
     (row,) = doc["tasks"]
     insts = [get_task(TASK).sample(np.random.default_rng(s)) for s in range(6)]
     assert row["stages"] == sum(len(i.stages) for i in insts)
@@ -263,8 +299,57 @@ def test_failure_scale_multiplies_every_default_rate_and_rejects_impossible_ones
         assert getattr(scaled, kind) == pytest.approx(2.5 * getattr(base, kind))
     assert scaled.enabled and not _failures(False, 2.5).enabled
     assert _failures(True, 0.0).draw("pick", np.random.default_rng(0)) is None
-    for scale, words in (("9", "sum to"), ("-1", "non-negative"), ("nan", "non-negative")):
+    for scale, words in (("9", "sum to"), ("-1", "non-negative"), ("nan", "non-negative"), ("inf", "non-negative")):
         assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--failure-scale", scale]) == 2
-        err = capsys.readouterr().err
-        assert "--failure-scale" in err and words in err and "Traceback" not in err
+        _one_line_error(capsys, "--failure-scale", words)
+    for flags in (["--no-failures"], ["--failures"]):  # checked whatever the other flags say
+        assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), *flags, "--failure-scale", "-5"]) == 2
+        _one_line_error(capsys, "--failure-scale must be a non-negative number, got -5.0")
     assert not (tmp_path / "d").exists()
+
+
+def _reject_constant(token: str) -> None:
+    raise AssertionError(f"{token} is not JSON")
+
+
+def _demos(tmp_path: Path, *flags: str) -> list[str]:
+    return ["demos", "--out", str(tmp_path / "ds"), "--tasks", TASK, "--image-size", str(SIZE), *flags]
+
+
+@pytest.mark.parametrize(
+    ("flags", "words"),
+    [
+        (["--episodes", "1e20"], "Invalid value for '--episodes'"),
+        (["--episodes", "100000000000000000000"], "--episodes must be in 1..1000000, got 100000000000000000000"),
+        (["--episodes", "1", "--seed", "9223372036854775808"], "--seed must be at most 9223372036854775807"),
+        (["--episodes", "3", "--seed", "9223372036854775806"], "the last of 3 episodes uses seed + 2"),
+        (["--episodes", "1", "--seed", "x"], "Invalid value for '--seed'"),
+        (["--episodes", "1", "--image-size", "big"], "Invalid value for '--image-size'"),
+        (["--episodes", "1", "--no-such-flag"], "No such option: --no-such-flag"),
+        (["--episodes", "1", "--tasks", ""], "--tasks needs at least one task id, got ''"),
+        (["--episodes", "1", "--tasks", " , "], "--tasks needs at least one task id"),
+        (["--seed", "1"], "Missing option '--episodes'"),
+    ],
+)
+def test_bad_demos_arguments_are_one_line_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture, flags: list[str], words: str
+) -> None:
+    args = _demos(tmp_path, *flags)
+    if "--tasks" in flags:  # the case gives its own --tasks: drop the default one
+        args.remove("--tasks")
+        args.remove(TASK)
+    assert main(args) == 2
+    _one_line_error(capsys, words)
+    assert list(tmp_path.iterdir()) == [], "nothing written"
+
+
+def test_demos_out_a_file_says_so_and_record_bounds_its_seed(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    (tmp_path / "taken").write_text("a file")
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "taken")]) == 2
+    _one_line_error(capsys, "taken is a file; a dataset is a directory")
+    assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "taken"), "--force"]) == 2
+    _one_line_error(capsys, "is a file")
+    assert (tmp_path / "taken").read_text() == "a file"
+    assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.mp4"), "--seed", str(2**63)]) == 2
+    _one_line_error(capsys, "--seed must be at most")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from harnesswam.data.lerobot import (
     LeRobotDataset,
     LeRobotWriter,
     Segment,
+    read_video,
 )
 from harnesswam.errors import UserError
 
@@ -204,3 +206,78 @@ def test_writer_rejects_bad_frames_and_segments(tmp_path: Path) -> None:
         assert writer.end_episode([Segment("press the button", 0, 0)]).length == 1
     with pytest.raises(UserError, match="even"):
         LeRobotWriter(tmp_path / "odd", image_size=(33, 32))
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write(root: Path, episodes: list[tuple[int, int]], force: bool = False) -> None:
+    with LeRobotWriter(root, image_size=(SIZE, SIZE), force=force) as writer:
+        for length, seed in episodes:
+            writer.add_episode("task", synthetic_episode(length, seed), [Segment("press the button", 0, length - 1)])
+
+
+def test_a_dataset_has_normal_permissions_and_is_replaced_only_with_force(tmp_path: Path) -> None:
+    root = tmp_path / "ds"
+    _write(root, [(4, 1)])
+    assert root.stat().st_mode & 0o777 == 0o777 & ~_umask(), "not mkdtemp's 0700"
+    for path in root.rglob("*"):
+        want = (0o777 if path.is_dir() else 0o666) & ~_umask()
+        assert path.stat().st_mode & 0o777 == want, path
+    with pytest.raises(UserError, match="already exists and is not empty; pass --force"):
+        _write(root, [(6, 2)])
+    assert [e.length for e in LeRobotDataset(root).episodes] == [4]
+    _write(root, [(6, 2), (5, 3)], force=True)
+    assert [e.length for e in LeRobotDataset(root).episodes] == [6, 5]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"], "the replaced dataset is gone, no temporary left"
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "keep.txt").write_text("x")
+    with pytest.raises(UserError, match="not a LeRobot dataset; --force replaces only a dataset"):
+        _write(other, [(4, 1)], force=True)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(UserError, match="is a file"):
+        _write(tmp_path / "file", [(4, 1)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "file", "notes"]
+
+
+def _broken_copy(dataset_root: Path, tmp_path: Path) -> Path:
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset_root, copy)
+    return copy
+
+
+def test_a_missing_or_truncated_data_file_is_named_when_the_dataset_opens(dataset_root: Path, tmp_path: Path) -> None:
+    copy = _broken_copy(dataset_root, tmp_path)
+    data = copy / "data" / "chunk-000" / "file-000.parquet"
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    with pytest.raises(UserError, match=r"file-000\.parquet: not a readable parquet file"):
+        LeRobotDataset(copy)
+    data.unlink()
+    with pytest.raises(UserError, match=r"data file data/chunk-000/file-000\.parquet is missing"):
+        LeRobotDataset(copy)
+
+
+def test_a_data_file_with_fewer_rows_than_the_episodes_table_is_named(dataset_root: Path, tmp_path: Path) -> None:
+    copy = _broken_copy(dataset_root, tmp_path)
+    data = copy / "data" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(data)
+    pq.write_table(table.slice(0, table.num_rows - 1), data)
+    with pytest.raises(UserError, match=rf"holds {table.num_rows - 1} frame rows, the episodes table lists"):
+        LeRobotDataset(copy)
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.02])
+def test_a_truncated_video_is_one_error_naming_it(dataset_root: Path, tmp_path: Path, keep: float) -> None:
+    copy = _broken_copy(dataset_root, tmp_path)
+    video = next((copy / "videos" / WRIST_KEY).rglob("*.mp4"))
+    video.write_bytes(video.read_bytes()[: int(video.stat().st_size * keep)])
+    with pytest.raises(UserError, match=r"file-000\.mp4: not a readable video \(truncated") as info:
+        LeRobotDataset(copy)
+    assert "\n" not in str(info.value) and "ffmpeg version" not in str(info.value)
+    with pytest.raises(UserError, match=r"not a readable video") as info:
+        read_video(video, 0, 3)
+    assert "\n" not in str(info.value) and "ffmpeg version" not in str(info.value)

@@ -47,5 +47,41 @@ def write_synthetic(root, episodes: int = 8, seed: int = 0):
 
 @pytest.fixture(scope="session")
 def synthetic_dataset(tmp_path_factory):
-    pytest.importorskip("torch")
     return write_synthetic(tmp_path_factory.mktemp("lerobot") / "synthetic")
+
+
+@pytest.fixture(scope="session")
+def small_config():
+    """A training config small enough for the suite (a few seconds on two cores)."""
+    from harnesswam.progress.encoders import EncoderKind
+    from harnesswam.progress.model import ProgressModelConfig
+    from harnesswam.progress.text import TextKind
+    from harnesswam.progress.train import TrainConfig
+
+    return TrainConfig(
+        encoder=EncoderKind.CNN,
+        text=TextKind.LEARNED,
+        image_size=32,
+        epochs=12,
+        groups=8,
+        group_size=4,
+        lr=3e-3,
+        val_fraction=0.25,
+        test_fraction=0.25,
+        model=ProgressModelConfig(d_model=32, n_heads=2, dropout=0.0),
+    )
+
+
+@pytest.fixture(scope="session")
+def trained(synthetic_dataset, small_config, tmp_path_factory):
+    """A checkpoint trained on `synthetic_dataset` (its split and fingerprint tie it to that dataset)."""
+    from harnesswam.progress.train import train_progress
+
+    out = tmp_path_factory.mktemp("ckpt") / "progress.pt"
+    return train_progress(synthetic_dataset, out, small_config, show_progress=False)
+
+
+@pytest.fixture(scope="session")
+def own_dataset(tmp_path_factory):
+    """A user's dataset no checkpoint was trained on: two episodes, so not one failed segment."""
+    return write_synthetic(tmp_path_factory.mktemp("own") / "own", episodes=2, seed=5)

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from harnesswam.errors import UserError  # noqa: E402
-from harnesswam.progress.data import (  # noqa: E402
+from harnesswam.errors import UserError
+from harnesswam.progress.data import (
     FrameStore,
     LabelConfig,
     SegmentTable,

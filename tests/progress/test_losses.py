@@ -3,10 +3,9 @@
 import math
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from harnesswam.progress.losses import (  # noqa: E402
+from harnesswam.progress.losses import (
     LossConfig,
     ProgressTargets,
     bin_loss,
@@ -18,7 +17,7 @@ from harnesswam.progress.losses import (  # noqa: E402
     regression_loss,
     success_loss,
 )
-from harnesswam.progress.model import ProgressOutput  # noqa: E402
+from harnesswam.progress.model import ProgressOutput
 
 
 def test_regression_zero_at_target_and_grows_with_error():

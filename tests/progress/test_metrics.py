@@ -3,8 +3,6 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("torch")
-
 from harnesswam.progress.data import SkillSegment
 from harnesswam.progress.evaluate import SegmentPrediction, auroc, progress_metrics
 

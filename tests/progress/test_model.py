@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from harnesswam.errors import UserError  # noqa: E402
-from harnesswam.progress.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from harnesswam.progress.encoders import (  # noqa: E402
+from harnesswam.errors import UserError
+from harnesswam.progress.checkpoint import load_checkpoint, save_checkpoint
+from harnesswam.progress.encoders import (
     EncoderConfig,
     EncoderKind,
     FrozenMobileNet,
@@ -16,10 +15,10 @@ from harnesswam.progress.encoders import (  # noqa: E402
     load_mobilenet_v2,
     mobilenet_weights_path,
 )
-from harnesswam.progress.estimator import ProgressEstimator  # noqa: E402
-from harnesswam.progress.model import ProgressModelConfig, ProgressNet  # noqa: E402
-from harnesswam.progress.text import TextKind  # noqa: E402
-from harnesswam.types import Observation  # noqa: E402
+from harnesswam.progress.estimator import ProgressEstimator
+from harnesswam.progress.model import ProgressModelConfig, ProgressNet
+from harnesswam.progress.text import TextKind
+from harnesswam.types import Observation
 
 VOCAB = ("open the top drawer", "pick up the red cube")
 

@@ -1,9 +1,6 @@
 """The shipped tabletop checkpoint loads, covers the suite's prompts and carries its validation record."""
 
 import numpy as np
-import pytest
-
-pytest.importorskip("torch")
 
 from harnesswam.progress.checkpoint import SHIPPED
 from harnesswam.progress.estimator import ProgressEstimator

@@ -16,6 +16,7 @@ every episode in file 000 of chunk 000 (no size-based rotation); the reader foll
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -128,13 +129,30 @@ class LeRobotDataset:
         self.episodes = tuple(_episode_meta(r, self.root) for r in self._rows)
         if not (self.root / "meta" / "tasks.parquet").is_file():
             raise UserError(f"{self.root}: meta/tasks.parquet is missing")
+        self._check_data_files()
+        self._check_video_files()
+
+    def _check_data_files(self) -> None:
+        """Every data file the episodes table points at exists, is a readable parquet file (its footer parses)
+        and holds at least as many rows as the table says; checked at opening, so no command runs on a dataset
+        whose frame table is gone or cut short."""
+        needed: dict[Path, int] = {}
+        for row in self._rows:
+            path = self._data_path(row)
+            needed[path] = needed.get(path, 0) + int(row["length"])
+        for path, frames in needed.items():
+            if not path.is_file():
+                raise UserError(f"{self.root}: data file {path.relative_to(self.root)} is missing")
+            rows = _parquet_rows(path)
+            if rows < frames:
+                raise UserError(f"{path}: holds {rows} frame rows, the episodes table lists {frames}")
 
     def __len__(self) -> int:
         return len(self.episodes)
 
     def tasks(self) -> dict[int, str]:
         """task_index -> task string, from meta/tasks.parquet."""
-        table = require("pyarrow.parquet", "sim").read_table(self.root / "meta" / "tasks.parquet").to_pylist()
+        table = _read_parquet(self.root / "meta" / "tasks.parquet").to_pylist()
         return {int(r["task_index"]): str(r.get("task", r.get("__index_level_0__"))) for r in table}
 
     def load_episode(self, i: int) -> EpisodeFrames:
@@ -170,18 +188,20 @@ class LeRobotDataset:
                 if files != (fa, fw):
                     for r in readers:
                         r.close()
-                    readers, files, cursor = (
-                        [imageio.get_reader(fa, "ffmpeg"), imageio.get_reader(fw, "ffmpeg")],
-                        (fa, fw),
-                        0,
-                    )
+                    readers, files, cursor = [], (fa, fw), 0
+                    for path in (fa, fw):
+                        with _decoding(path):
+                            readers.append(imageio.get_reader(path, "ffmpeg"))
                 if start < cursor:
                     raise UserError(f"{fa}: episodes overlap in the video (episode {pos} starts at frame {start})")
                 agent = wrist = None  # allocated once the first frame gives the size: no list-then-stack copy
                 got = 0
                 try:
                     for k in range(cursor, start + length):
-                        a, w = readers[0].get_next_data(), readers[1].get_next_data()
+                        with _decoding(fa):
+                            a = readers[0].get_next_data()
+                        with _decoding(fw):
+                            w = readers[1].get_next_data()
                         if k >= start:
                             if agent is None:
                                 agent = np.empty((length, *np.shape(a)), np.uint8)
@@ -225,14 +245,26 @@ class LeRobotDataset:
             file_index=int(row.get(f"videos/{key}/file_index", 0)),
         )
 
-    def _data_rows(self, row: Mapping[str, Any], episode: int) -> dict[str, list[Any]]:
-        pq = require("pyarrow.parquet", "sim")
-        path = self.root / str(self.info.get("data_path", DATA_PATH)).format(
+    def _check_video_files(self) -> None:
+        """Every video file the episodes table points at exists and is a complete mp4 (its boxes fit in the file
+        and it has an index), so a truncated video is named before any decoding starts."""
+        paths = {self._video_path(row, key) for row in self._rows for key in (self.agent_key, self.wrist_key)}
+        for path in sorted(paths):
+            if not path.is_file():
+                raise UserError(f"{self.root}: video {path.relative_to(self.root)} is missing")
+            if path.suffix.lower() in (".mp4", ".m4v", ".mov"):
+                check_mp4(path)
+
+    def _data_path(self, row: Mapping[str, Any]) -> Path:
+        return self.root / str(self.info.get("data_path", DATA_PATH)).format(
             chunk_index=int(row.get("data/chunk_index", 0)), file_index=int(row.get("data/file_index", 0))
         )
+
+    def _data_rows(self, row: Mapping[str, Any], episode: int) -> dict[str, list[Any]]:
+        path = self._data_path(row)
         if not path.is_file():
             raise UserError(f"{self.root}: data file {path.relative_to(self.root)} is missing")
-        table = pq.read_table(path, columns=["episode_index", "frame_index", STATE_KEY, ACTION_KEY]).to_pydict()
+        table = _read_parquet(path, columns=["episode_index", "frame_index", STATE_KEY, ACTION_KEY]).to_pydict()
         picked = sorted(
             (f, k)
             for k, (e, f) in enumerate(zip(table["episode_index"], table["frame_index"], strict=True))
@@ -260,18 +292,82 @@ def read_video(path: Path, start: int, count: int, fps: float = FPS) -> list[np.
     (start - 0.5) / fps, so frame `start` is the first one returned."""
     ffmpeg = require("imageio_ffmpeg", "sim")
     seek = ["-ss", f"{(start - 0.5) / fps:.6f}"] if start > 0 else []
-    reader = ffmpeg.read_frames(str(path), input_params=seek)
     frames: list[np.ndarray] = []
-    try:
-        meta = next(reader)
-        w, h = meta["size"]
-        for raw in reader:
-            if len(frames) >= count:
-                break
-            frames.append(np.frombuffer(raw, dtype=np.uint8).reshape(h, w, 3).copy())
-    finally:
-        reader.close()
+    with _decoding(path):
+        reader = ffmpeg.read_frames(str(path), input_params=seek)
+        try:
+            meta = next(reader)
+            w, h = meta["size"]
+            for raw in reader:
+                if len(frames) >= count:
+                    break
+                frames.append(np.frombuffer(raw, dtype=np.uint8).reshape(h, w, 3).copy())
+        finally:
+            reader.close()
     return frames
+
+
+def check_mp4(path: Path) -> None:
+    """Raise UserError unless the top-level boxes of the MP4 file ``path`` tile the file and include the index
+    (``moov``): a copy cut short or an interrupted recording fails here, without starting ffmpeg."""
+    size, offset, boxes = path.stat().st_size, 0, set()
+    with path.open("rb") as fh:
+        while offset < size:
+            fh.seek(offset)
+            header = fh.read(16)
+            if len(header) < 8:
+                raise UserError(f"{path}: not a readable video (truncated inside a box header at byte {offset})")
+            length, kind = int.from_bytes(header[:4], "big"), header[4:8]
+            if length == 1 and len(header) == 16:
+                length = int.from_bytes(header[8:16], "big")
+            elif length == 0:
+                length = size - offset
+            if length < 8 or offset + length > size:
+                raise UserError(f"{path}: not a readable video (truncated: a box ends past the file's {size} bytes)")
+            boxes.add(kind)
+            offset += length
+    if b"ftyp" not in boxes:
+        raise UserError(f"{path}: not an mp4 video (no ftyp box)")
+    if b"moov" not in boxes:
+        raise UserError(f"{path}: not a readable video (its index (moov atom) is missing: the file is truncated)")
+
+
+@contextlib.contextmanager
+def _decoding(path: Path) -> Iterator[None]:
+    """Turn ffmpeg's failure on a damaged video (a long message with its banner) into one line naming the file."""
+    try:
+        yield
+    except (OSError, RuntimeError, StopIteration) as exc:
+        truncated = "moov atom" in str(exc)
+        why = "its index (moov atom) is missing: the file is truncated" if truncated else "ffmpeg cannot decode it"
+        raise UserError(f"{path}: not a readable video ({why})") from None
+
+
+def _read_parquet(path: Path, **kwargs: Any) -> Any:
+    """``pyarrow.parquet.read_table(path)``; a truncated or foreign file is one UserError naming it."""
+    pq = require("pyarrow.parquet", "sim")
+    try:
+        return pq.read_table(path, **kwargs)
+    except OSError as exc:
+        if not path.exists():
+            raise UserError(f"{path}: file is missing") from None
+        raise UserError(f"{path}: not a readable parquet file ({_first_line(exc)})") from None
+    except Exception as exc:  # pyarrow's ArrowInvalid and relatives: a damaged file or a missing column
+        raise UserError(f"{path}: not a readable parquet file ({_first_line(exc)})") from None
+
+
+def _parquet_rows(path: Path) -> int:
+    """Rows recorded in a parquet file's footer; a truncated file (no footer) is one UserError naming it."""
+    pq = require("pyarrow.parquet", "sim")
+    try:
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    except Exception as exc:
+        raise UserError(f"{path}: not a readable parquet file ({_first_line(exc)})") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
 
 
 def _read_info(root: Path) -> dict[str, Any]:
@@ -298,11 +394,10 @@ def _read_info(root: Path) -> dict[str, Any]:
 
 
 def _read_episode_rows(root: Path) -> list[dict[str, Any]]:
-    pq = require("pyarrow.parquet", "sim")
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
     if not files:
         raise UserError(f"{root}: no episode tables under meta/episodes/chunk-*/file-*.parquet")
-    rows = [r for f in files for r in pq.read_table(f).to_pylist()]
+    rows = [r for f in files for r in _read_parquet(f).to_pylist()]
     for r in rows:
         for col in ("episode_index", "length"):
             if col not in r:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -202,7 +203,9 @@ def train_progress(
         "dataset": {"root": str(data), "fingerprint": run.fingerprint, "segments": run.n_segments},
     }
     if config.failed_fraction is not None and not run.train.failed_ids.size and show_progress:
-        tqdm.write("failed_fraction: no failed segments in the training split, segments are drawn uniformly")
+        tqdm.write(
+            "failed_fraction: no failed segments in the training split, segments are drawn uniformly", sys.stderr
+        )
     for epoch in range(state["epoch"], config.epochs):
         loss = _train_epoch(run, opt, rng, epoch, steps, show_progress)
         metrics = progress_metrics(predict_table(model, run.val, run.store, run.text_table))
@@ -211,7 +214,8 @@ def train_progress(
             tqdm.write(
                 f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
                 f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}  "
-                f"false completions {metrics.false_completion_rate:.3f} of {metrics.n_failed} failed"
+                f"false completions {metrics.false_completion_rate:.3f} of {metrics.n_failed} failed",
+                sys.stderr,  # stdout carries only the command's JSON
             )
         if metrics.mae < state["best"]:
             state.update(
