@@ -1,5 +1,6 @@
-"""The CLI shell: exit codes and one-line errors for problems outside any one command."""
+"""The CLI shell: --version, exit codes, and one line on stderr for every argument error, ours or typer's."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -8,13 +9,81 @@ import pytest
 
 from harnesswam import __version__
 from harnesswam.cli import main
+from harnesswam.skills.example_data import examples_dir
+
+EXAMPLES = Path(str(examples_dir()))
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str], *words: str) -> None:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert captured.out == "" and len(lines) == 1 and lines[0].startswith("harnesswam: error: "), captured.err
+    for w in words:
+        assert w in lines[0], (w, lines[0])
 
 
 def test_version_and_unknown_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["version"]) == 0
     assert capsys.readouterr().out.strip() == __version__
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == __version__
     assert main(["no-such-command"]) == 2
-    assert "No such command" in capsys.readouterr().err
+    _one_line_error(capsys, "No such command 'no-such-command'", "(see 'harnesswam --help')")
+
+
+def test_no_command_prints_the_help(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "Usage: harnesswam" in out and "demos" in out and "eval-progress" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["schema"], "Missing argument 'name'."),
+        (["schema", "graph"], "'graph' is not one of 'plan', 'scene', 'compiled', 'decision'"),
+        (["compile", "p.json"], "Missing option '--scene'."),
+        (["tasks", "--samples", "many"], "Invalid value for '--samples'"),
+        (["demo", "--example"], "Option '--example' requires an argument."),
+        (["demos", "--episodes", "2", "--out"], "Option '--out' requires an argument."),
+        (["eval-progress", "--data", "d", "--tolerance", "-1"], "Invalid value for '--tolerance'"),
+        (["record", "--task", "t", "--out", "x.mp4", "--wrist", "--colour"], "No such option: --colour"),
+    ],
+)
+def test_typer_argument_errors_are_one_line_like_ours(
+    args: list[str], words: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(args) == 2
+    _one_line_error(capsys, words, f"(see 'harnesswam {args[0]} --help')")
+
+
+def test_enum_choices_are_listed_in_help(capsys: pytest.CaptureFixture[str]) -> None:
+    for args, choices in (
+        (["schema", "--help"], "plan|scene|compiled|decision"),
+        (["train-progress", "--help"], "cnn|mobilenet|siglip"),
+        (["eval-progress", "--help"], "auto|test|val|train|all"),
+    ):
+        assert main(args) == 0
+        assert choices in capsys.readouterr().out, args
+
+
+def _reject_constant(token: str) -> None:
+    raise AssertionError(f"{token} is not JSON")
+
+
+def test_every_plan_command_prints_strict_json(capsys: pytest.CaptureFixture[str]) -> None:
+    plan, scene = EXAMPLES / "drawer_to_plate.json", EXAMPLES / "drawer_to_plate.scene.json"
+    runs = [["schema", name] for name in ("plan", "scene", "compiled", "decision")]
+    runs += [["compile", str(plan), "--scene", str(scene)], ["tasks", "--json"]]
+    runs += [
+        ["diagnose", str(plan), "--reference", str(EXAMPLES / "drawer_to_plate.reference.json"), "--scene", str(scene)]
+    ]
+    for args in runs:
+        assert main(args) == 0, args
+        assert isinstance(json.loads(capsys.readouterr().out, parse_constant=_reject_constant), dict), args
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    json.loads(out[out.index("\n{") :], parse_constant=_reject_constant)
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")

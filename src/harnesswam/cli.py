@@ -60,13 +60,15 @@ def _root(
         raise typer.Exit(0)
 
 
-def _usage_line(exc: typer.TyperException) -> str:
-    """One line for an error typer found in the arguments, pointing at the command's --help."""
+def _usage_line(exc: typer.TyperException, command: str | None) -> str:
+    """One line for an error typer found in the arguments, pointing at the command's --help (``command``: the
+    command named in the arguments, for errors that carry no context)."""
     format_message = getattr(exc, "format_message", None)
     message = " ".join((format_message() if callable(format_message) else str(exc)).split())
     message = message.replace("Value error, ", "")  # typer validates through pydantic; its prefix says nothing
     ctx = getattr(exc, "ctx", None)
-    hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+    path = ctx.command_path if ctx is not None else " ".join(filter(None, ("harnesswam", command)))
+    hint = f" (see '{path} --help')"
     return f"harnesswam: error: {message}{hint}"
 
 
@@ -93,7 +95,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"harnesswam: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return EXIT_INVALID_INPUT
     except typer.TyperException as exc:  # bad option values, missing options, unknown commands
-        print(_usage_line(exc), file=sys.stderr)
+        args = sys.argv[1:] if argv is None else argv
+        names = {c.name for c in app.registered_commands}
+        print(_usage_line(exc, next((a for a in args if a in names), None)), file=sys.stderr)
         return EXIT_INVALID_INPUT
     except (typer.Abort, KeyboardInterrupt):
         return EXIT_TERMINATED if received else EXIT_INTERRUPTED
