@@ -37,6 +37,7 @@ lint: $(VENV)/.test-deps
 	$(PY) -m ruff check src tests benchmarks
 	$(PY) -m ruff format --check src tests benchmarks
 
+# Each benchmark exits 1 when it misses a documented target, so `make bench` fails on a regression.
 bench: $(VENV)/.test-deps
 	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -74,7 +75,8 @@ def median_ms(n: int, scene: SceneState, profile: CapabilityProfile, repeats: in
     return statistics.median(cpu) * 1e3, statistics.median(wall) * 1e3, len(result.repairs)
 
 
-def main() -> None:
+def main() -> int:
+    """Print the figures; return the exit code: 1 if any target is missed."""
     scene, profile = SceneState.load(SCENE), CapabilityProfile.scripted_tabletop()
     compile_plan(make_plan(10), scene, profile)  # warm-up
     results = {}
@@ -82,9 +84,11 @@ def main() -> None:
         cpu, wall, repairs = median_ms(n, scene, profile, repeats)
         results[n] = cpu
         print(f"{n:>5} nodes: median {cpu:8.3f} ms CPU ({wall:8.3f} ms wall) over {repeats} runs, {repairs} repairs")
-    print(f"ratio 1000/100: {results[1000] / results[100]:.2f} (target <= 15)")
+    ratio = results[1000] / results[100]
+    print(f"ratio 1000/100: {ratio:.2f} ({'meets' if ratio <= 15 else 'MISSES'} the target <= 15)")
     print(f"50-node median {'meets' if results[50] < 2.0 else 'MISSES'} the 2 ms target")
+    return 0 if ratio <= 15 and results[50] < 2.0 else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

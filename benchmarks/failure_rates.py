@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from collections import Counter
 
@@ -29,7 +30,9 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def main() -> None:
+def main() -> int:
+    """Print the table; return the exit code: 1 if a configured rate lies outside its 95 % interval or a skill
+    failed with a physical kind that was not injected."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="seeds 0..S-1 per task")
     parser.add_argument("--tasks", default="", help="comma-separated task ids (default: every registered task)")
@@ -73,10 +76,13 @@ def main() -> None:
     print()
     print("| kind | skills | configured | injected / attempts | measured | 95 % CI | spontaneous |")
     print("|---|---|---|---|---|---|---|")
+    missed = []
     for kind, ops in KIND_OPS.items():
         n = sum(c for op, c in by_op.items() if ops is None or op in ops)
         k = injected[kind]
         lo, hi = wilson(k, n)
+        if not lo <= getattr(config, kind) <= hi:
+            missed.append(f"{kind}: configured {getattr(config, kind):.2f} outside {lo:.3f}-{hi:.3f}")
         spont = sum(c for (op, _), c in spontaneous.items() if ops is None or op in ops)
         print(
             f"| `{kind}` | {', '.join(ops) if ops else 'any'} | {getattr(config, kind):.2f} | {k} / {n} | "
@@ -90,7 +96,11 @@ def main() -> None:
     )
     for line in where:
         print(f"  {line}")
+    if spontaneous:
+        missed.append(f"{sum(spontaneous.values())} spontaneous failures")
+    print(f"MISSES: {'; '.join(missed)}" if missed else "meets every target")
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

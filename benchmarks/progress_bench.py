@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -27,7 +28,11 @@ def _median_ms(fn, iters: int, warmup: int = 10) -> float:
     return 1000.0 * statistics.median(times)
 
 
-def main() -> None:
+TARGET_MS = 15.0  # docs/progress.md: both calls within 15 ms
+
+
+def main() -> int:
+    """Print the figures as JSON; return the exit code: 1 if a median misses the 15 ms target."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ckpt", default=None, help="checkpoint (default: the shipped tabletop checkpoint)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: best on a shared CPU)")
@@ -62,10 +67,16 @@ def main() -> None:
                 "window": cfg.window,
                 "estimate_ms_median": round(estimate_ms, 2),
                 "push_ms_median": round(push_ms, 2),
+                "target_ms": TARGET_MS,
+                "meets_target": max(estimate_ms, push_ms) <= TARGET_MS,
             }
         )
     )
+    missed = [name for name, ms in (("estimate", estimate_ms), ("push", push_ms)) if ms > TARGET_MS]
+    for name in missed:
+        print(f"{name} MISSES the {TARGET_MS:.0f} ms target", file=sys.stderr)
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -15,10 +15,12 @@ from __future__ import annotations
 import argparse
 import os
 import resource
+import sys
 import time
 
 
-def main() -> None:
+def main() -> int:
+    """Print the figures; return the exit code: 1 if any target is missed."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="tabletop/occlusion-search-v0", help="task id whose scene is measured")
     parser.add_argument("--size", type=int, default=256, help="camera image size in pixels")
@@ -83,7 +85,15 @@ def main() -> None:
     print(f"control steps/s        {ctrl_rate:10.0f}   (render=False, executor included; 25 physics steps each)")
     print(f"dual-view renders/s    {render_rate:10.1f}   (target >= 100)")
     print(f"peak RSS (MB)          {peak_mb:10.0f}   (target <= 500)")
+    met = {
+        "physics steps/s": physics_steps / physics_time >= 20000,
+        "dual-view renders/s": render_rate >= 100,
+        "peak RSS": peak_mb <= 500,
+    }
+    missed = [name for name, ok in met.items() if not ok]
+    print(f"MISSES: {', '.join(missed)}" if missed else "meets every target")
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,5 +1,8 @@
-"""Suite-wide setup: choose the headless GL backend before any test module imports mujoco."""
+"""Suite-wide setup: choose the headless GL backend before any test module imports mujoco, and (ci_skips) make
+every skip a failure when the CI environment variable is set."""
 
 from harnesswam.envs.tabletop.render import select_gl_backend
+
+pytest_plugins = ("ci_skips",)
 
 select_gl_backend(required=False)
