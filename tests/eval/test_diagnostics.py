@@ -44,12 +44,12 @@ def test_projection_fixes_what_normalization_cannot(
     proposed: dict[str, Any], reference: dict[str, Any], scene: SceneState
 ) -> None:
     d = diagnose(proposed, reference, scene)
-    assert d.raw.syntax == 0.0 and d.raw.executability == 0.0 and d.raw.binding == 0.0
-    # normalization maps grab/put/shut and the aliases, but press_times is no WAM op and the open is missing
-    assert d.normalized.syntax == 0.0 and d.normalized.executability == 0.0
-    assert d.raw.binding < d.normalized.binding < 1.0
-    assert d.raw.dependencies < d.normalized.dependencies < 1.0
-    assert _scores(d)["projected"] == (1.0, 1.0, 1.0, 1.0)
+    # the table of docs/formats.md ("On the shipped example"), figure for figure: (syntax, dependencies, binding,
+    # executability). Normalization maps grab/put/shut and the aliases, but press_times is no WAM op and the open
+    # is missing, so it recovers 2 of the 8 reference edges and 6 of the 10 motor argument slots.
+    assert d.raw.to_json() == {"syntax": 0.0, "dependencies": 0.0, "binding": 0.0, "executability": 0.0}
+    assert d.normalized.to_json() == {"syntax": 0.0, "dependencies": 0.25, "binding": 0.6, "executability": 0.0}
+    assert d.projected.to_json() == {"syntax": 1.0, "dependencies": 1.0, "binding": 1.0, "executability": 1.0}
 
 
 def test_normalization_changes_only_ops_and_safe_aliases(proposed: dict[str, Any], scene: SceneState) -> None:
