@@ -29,6 +29,9 @@ def test_training_learns_progress_and_stores_its_records(trained, synthetic_data
     failed = sum(ep % 3 == 2 for ep in test_episodes)  # write_synthetic fails the second skill of every third
     assert (test.n_success, test.n_failed) == (2 * len(test_episodes) - failed, failed)
     assert test.mae < 0.15
+    every = evaluate_checkpoint(synthetic_dataset, trained.checkpoint, split="all")
+    assert (every.n_success, every.n_failed) == (14, 2), "8 episodes x 2 segments; episodes 2 and 5 fail"
+    assert every.false_by_outcome.keys() == {"missed_grasp"} and every.false_by_outcome["missed_grasp"][1] == 2
     umask = os.umask(0)
     os.umask(umask)
     assert trained.checkpoint.stat().st_mode & 0o777 == 0o666 & ~umask, "a normal file, not mkstemp's 0600"
