@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -13,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from harnesswam._optional import require
-from harnesswam.errors import UserError
+from harnesswam.data.paths import check_output_path
+from harnesswam.errors import OutputExistsError, UserError
 from harnesswam.progress.checkpoint import atomic_save, save_checkpoint
 from harnesswam.progress.data import (
     FrameStore,
@@ -22,7 +24,7 @@ from harnesswam.progress.data import (
     read_segments,
     split_episodes,
 )
-from harnesswam.progress.encoders import EncoderKind
+from harnesswam.progress.encoders import EncoderKind, mobilenet_weights_path
 from harnesswam.progress.evaluate import (
     ProgressMetrics,
     load_frame_store,
@@ -38,6 +40,8 @@ from harnesswam.progress.text import MiniLMEmbedder, TextKind, build_vocab
 
 torch = require("torch", "train")
 tqdm = require("tqdm", "train").tqdm
+
+MIN_IMAGE_SIZE, MAX_IMAGE_SIZE = 16, 1024  # encoder input resolution (pixels)
 
 
 @dataclass(frozen=True)
@@ -169,9 +173,14 @@ def train_progress(
     resume: bool = False,
     cache_dir: Path | None = None,
     show_progress: bool = True,
+    force: bool = False,
 ) -> TrainResult:
-    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``."""
+    """Train on ``data`` and write the best checkpoint (lowest validation progress MAE) to ``out``; an existing
+    ``out`` (or a saved run beside it) is replaced only with ``force``, or continued with ``resume``."""
     t0 = time.time()
+    out = Path(out)
+    check_train_config(config)
+    check_train_output(out, resume=resume, force=force)
     torch.set_num_threads(config.threads)
     run = _prepare(data, config, cache_dir)
     config, model = run.config, run.model
@@ -194,7 +203,9 @@ def train_progress(
         "dataset": {"root": str(data), "fingerprint": run.fingerprint, "segments": run.n_segments},
     }
     if config.failed_fraction is not None and not run.train.failed_ids.size and show_progress:
-        tqdm.write("failed_fraction: no failed segments in the training split, segments are drawn uniformly")
+        tqdm.write(
+            "failed_fraction: no failed segments in the training split, segments are drawn uniformly", sys.stderr
+        )
     for epoch in range(state["epoch"], config.epochs):
         loss = _train_epoch(run, opt, rng, epoch, steps, show_progress)
         metrics = progress_metrics(predict_table(model, run.val, run.store, run.text_table))
@@ -203,7 +214,8 @@ def train_progress(
             tqdm.write(
                 f"epoch {epoch + 1}: val MAE {metrics.mae:.4f}  AUROC {metrics.completion_auroc:.4f}  "
                 f"event P/R {metrics.event_precision:.3f}/{metrics.event_recall:.3f}  "
-                f"false completions {metrics.false_completion_rate:.3f} of {metrics.n_failed} failed"
+                f"false completions {metrics.false_completion_rate:.3f} of {metrics.n_failed} failed",
+                sys.stderr,  # stdout carries only the command's JSON
             )
         if metrics.mae < state["best"]:
             state.update(
@@ -222,6 +234,7 @@ def train_progress(
             metrics={"val": state["best_metrics"]},
             epoch=state["best_epoch"],
             history=state["history"],
+            force=True,
         )
         atomic_save(
             {
@@ -233,6 +246,7 @@ def train_progress(
                 "train_config": config.to_json(),
             },
             _resume_path(out),
+            force=True,
         )
     return TrainResult(
         checkpoint=out,
@@ -242,11 +256,45 @@ def train_progress(
     )
 
 
+def check_train_config(config: TrainConfig) -> None:
+    """Raise UserError naming the first option that cannot train (checked before any data is read)."""
+    if not (math.isfinite(config.lr) and config.lr > 0):
+        raise UserError(f"--lr must be a positive number, got {config.lr}")
+    if not MIN_IMAGE_SIZE <= config.image_size <= MAX_IMAGE_SIZE:
+        raise UserError(f"--image-size must be in {MIN_IMAGE_SIZE}..{MAX_IMAGE_SIZE} pixels, got {config.image_size}")
+    if config.epochs < 1 or config.threads < 1:
+        raise UserError(f"--epochs and --threads must be at least 1, got {config.epochs} and {config.threads}")
+    if config.failed_fraction is not None and not 0.0 <= config.failed_fraction <= 1.0:
+        raise UserError(f"--failed-fraction must be in [0, 1], got {config.failed_fraction}")
+    if config.encoder is EncoderKind.MOBILENET:
+        mobilenet_weights_path()  # a missing weights package says how to install it now, not after the data loads
+
+
+def check_train_output(out: Path, *, resume: bool, force: bool) -> None:
+    """Raise UserError unless ``out`` can take the checkpoint: a creatable path, not a directory, not an existing
+    file (unless ``force`` or ``resume``), and no saved run beside it that would be lost."""
+    check_output_path(out)
+    if out.is_dir():
+        raise UserError(f"--out {out} is a directory; name the checkpoint file to write")
+    if resume or force:
+        return
+    if out.exists():
+        raise OutputExistsError(out)
+    if _resume_path(out).exists():
+        saved = _resume_path(out)
+        raise UserError(f"--out {out}: a saved run {saved} exists; continue it with --resume or pass --force")
+
+
 def _load_resume(out: Path, fingerprint: str, config: TrainConfig) -> dict[str, Any]:
     path = _resume_path(out)
     if not path.is_file():
         raise UserError(f"--resume: no training state at {path} (start without --resume)")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # torch's message proposes unsafe loading: never pass it on
+        raise UserError(f"--resume: {path} is not a readable training state") from None
+    if not isinstance(state, dict) or "fingerprint" not in state or "train_config" not in state:
+        raise UserError(f"--resume: {path} is not a HarnessWAM training state")
     if state["fingerprint"] != fingerprint:
         raise UserError(f"--resume: {path} was trained on a different dataset")
     stored = {k: v for k, v in state["train_config"].items() if k != "epochs"}
