@@ -353,3 +353,23 @@ def test_docs_task_table_lists_every_task_with_its_family_and_budget() -> None:
         assert f"| `{task.id}` | {task.family} |" in table
         row = next(line for line in table.splitlines() if line.startswith(f"| `{task.id}`"))
         assert f"| {task.step_budget} |" in row, f"docs/tasks.md: budget of {task.id}"
+
+
+def test_placement_words_and_entity_types_come_from_the_ontology() -> None:
+    from harnesswam.envs.tabletop.spec import entity_type
+    from harnesswam.envs.tabletop.tasks.common import relation
+    from harnesswam.skills.ontology import EntityType
+
+    assert {t: relation(t) for t in ("plate", "table", "bowl", "bin", "top_drawer")} == {
+        "plate": "on", "table": "on", "bowl": "in", "bin": "in", "top_drawer": "in"
+    }  # fmt: skip
+    assert entity_type("red_cube") is EntityType.OBJECT and entity_type("button") is EntityType.BUTTON
+    with pytest.raises(ValueError, match="not a placement target"):
+        relation("button")
+    with pytest.raises(ValueError, match="not a tabletop entity id"):
+        entity_type("fridge")
+    for task_id in TASKS:
+        scene = get_task(task_id).sample(np.random.default_rng(0)).scene
+        types = scene.entity_types()
+        assert set(types) == {*scene.entity_ids(), "table"}
+        assert all(entity_type(e) is t for e, t in types.items()), task_id  # the id convention holds in every task

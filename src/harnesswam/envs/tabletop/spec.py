@@ -4,8 +4,9 @@ A task samples a `SceneSpec` (what is where) and a `TaskInstance` (instruction, 
 simulator builds the MJCF from the spec and, every control step, computes a `SymbolicState` from simulator
 truth. Stage predicates read only `SymbolicState`s. Nothing here imports mujoco.
 
-Entity ids are lowercase snake case; the display name used in prompts and instructions is the id with
-underscores turned into spaces (``red_cube`` -> "red cube").
+Entity ids are lowercase snake case; the display name used in prompts and instructions is
+`skills.capabilities.display_name` (``red_cube`` -> "red cube"). Each entity has a `skills.ontology.EntityType`
+(`SceneSpec.entity_types`, `entity_type`), from which the ontology derives the rules (e.g. "in" or "on").
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+
+from harnesswam.skills.ontology import EntityType
 
 FAMILIES = ("transfer", "occlusion", "counting", "sequence")
 COLORS: Mapping[str, tuple[float, float, float]] = {  # RGB in [0, 1]; distinct under flat lighting
@@ -29,6 +32,7 @@ SHAPES = ("cube", "cylinder")
 CONTAINER_KINDS = ("plate", "bowl", "bin")  # plate: objects go "on"; bowl, bin: "in" (the bin is opaque)
 DRAWERS = ("top_drawer", "middle_drawer", "bottom_drawer")
 BUTTON = "button"
+TABLE = "table"
 
 # Named table slots (x, y) in metres in the world frame, reachable by the arm. Samplers pick slots and add
 # jitter of at most SLOT_JITTER in x and y; object slots and container slots never overlap.
@@ -46,11 +50,6 @@ CONTAINER_SLOTS: Mapping[str, tuple[float, float]] = {  # one back row: a tall b
     "c2": (0.40, -0.36),
 }
 SLOT_JITTER = 0.02
-
-
-def display_name(entity_id: str) -> str:
-    """The words used for an entity in prompts and instructions."""
-    return entity_id.replace("_", " ")
 
 
 @dataclass(frozen=True)
@@ -91,6 +90,27 @@ class SceneSpec:
     def entity_ids(self) -> tuple[str, ...]:
         ids = [o.id for o in self.objects] + [c.id for c in self.containers] + list(DRAWERS)
         return (*ids, BUTTON) if self.button else tuple(ids)
+
+    def entity_types(self) -> dict[str, EntityType]:
+        """The ontology type of every entity of the scene, the table included."""
+        types = {o.id: EntityType.OBJECT for o in self.objects}
+        types |= {c.id: EntityType(c.kind) for c in self.containers} | dict.fromkeys(DRAWERS, EntityType.DRAWER)
+        types |= {TABLE: EntityType.TABLE} | ({BUTTON: EntityType.BUTTON} if self.button else {})
+        return types
+
+
+def entity_type(entity_id: str) -> EntityType:
+    """The ontology type of a tabletop entity id outside a scene: the table, a drawer, the button, a container
+    named by its kind (as the task samplers name them) or a ``<color>_<shape>`` object."""
+    fixed = {TABLE: EntityType.TABLE, BUTTON: EntityType.BUTTON} | dict.fromkeys(DRAWERS, EntityType.DRAWER)
+    if entity_id in fixed:
+        return fixed[entity_id]
+    if entity_id in CONTAINER_KINDS:
+        return EntityType(entity_id)
+    color, _, shape = entity_id.partition("_")
+    if color in COLORS and shape in SHAPES:
+        return EntityType.OBJECT
+    raise ValueError(f"not a tabletop entity id: {entity_id!r}")
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ import numpy as np
 from harnesswam.envs.tabletop.spec import (
     COLORS,
     CONTAINER_SLOTS,
-    DRAWERS,
     FAMILIES,
     OBJECT_SLOTS,
     SHAPES,
@@ -21,19 +20,24 @@ from harnesswam.envs.tabletop.spec import (
     SceneSpec,
     Stage,
     TaskInstance,
-    display_name,
+    entity_type,
 )
+from harnesswam.skills.capabilities import display_name
+from harnesswam.skills.ontology import relation_for
+from harnesswam.skills.schema import PLAN_FORMAT
 
-PLAN_FORMAT = "harnesswam.plan/v1"
-IN_TARGETS = ("bowl", "bin", *DRAWERS)  # receptacles "in"; plates and the table are "on"
 # Mean control steps per skill of the scripted executor (measured over the reference rollouts of every task,
 # seeds 0-4, failures off); used to sanity-check budgets, never to score anything.
 SKILL_STEPS: Mapping[str, int] = {"go_home": 50, "pick": 80, "place": 80, "open": 105, "close": 95, "press": 90}
 
 
 def relation(target: str) -> str:
-    """The spatial word of a placement target: "in" for bowl/bin/drawers, "on" for plates and the table."""
-    return "in" if target in IN_TARGETS else "on"
+    """The spatial word of a placement target, from the ontology: "in" for bowl/bin/drawers, "on" for plates and
+    the table."""
+    word = relation_for(entity_type(target))
+    if word is None:
+        raise ValueError(f"{target!r} is not a placement target")
+    return word
 
 
 def dest_word(place: str) -> str:

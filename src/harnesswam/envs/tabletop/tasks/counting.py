@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harnesswam.envs.tabletop.spec import DRAWERS, TaskInstance, display_name
+from harnesswam.envs.tabletop.spec import DRAWERS, TaskInstance
 from harnesswam.envs.tabletop.tasks.common import Layout, PlanBuilder, TabletopTask, instance, phrase
 from harnesswam.envs.tabletop.tasks.stages import (
     AllClosed,
@@ -16,6 +16,7 @@ from harnesswam.envs.tabletop.tasks.stages import (
     Presses,
     Reach,
 )
+from harnesswam.skills.capabilities import display_name
 
 _WORDS = {1: "once", 2: "twice", 3: "three times", 4: "four times"}
 _NUMBERS = {1: "one", 2: "two", 3: "three", 4: "four"}

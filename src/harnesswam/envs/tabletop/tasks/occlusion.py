@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harnesswam.envs.tabletop.spec import DRAWERS, TaskInstance, display_name
+from harnesswam.envs.tabletop.spec import DRAWERS, TaskInstance
 from harnesswam.envs.tabletop.tasks.common import Layout, PlanBuilder, TabletopTask, dest_word, instance, phrase
 from harnesswam.envs.tabletop.tasks.stages import All, AllClosed, AllOpened, At, AtAny, Hold, Reach
+from harnesswam.skills.capabilities import display_name
 
 
 @dataclass(frozen=True)
