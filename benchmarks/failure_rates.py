@@ -36,9 +36,9 @@ def main() -> None:
     parser.add_argument("--retries", type=int, default=2, help="retries of a failed skill (demos use 2)")
     args = parser.parse_args()
 
+    from harnesswam.envs.tabletop.executor import FailureConfig
     from harnesswam.envs.tabletop.rollout import run_episode
     from harnesswam.envs.tabletop.tasks import TASKS, get_task
-    from harnesswam.wam.scripted import FailureConfig
 
     config = FailureConfig()
     ids = [get_task(t.strip()).id for t in args.tasks.split(",") if t.strip()] or list(TASKS)

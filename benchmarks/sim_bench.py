@@ -25,28 +25,29 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="wall time per figure")
     args = parser.parse_args()
 
-    from harnesswam.envs.tabletop.env import TabletopEnv
+    from harnesswam.envs.tabletop.env import make_tabletop
+    from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
     from harnesswam.envs.tabletop.scene import FINGER_TRAVEL
-    from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
 
-    env = TabletopEnv(args.task, image_size=args.size, render=True)
-    env.reset(seed=0)
+    episode = make_tabletop(args.task, image_size=args.size, render=True)
+    episode.env.reset(seed=0)
     import mujoco
 
-    model, data = env.physics
-    ex = ScriptedExecutor(env, failures=FailureConfig.off())
-    obj = env.instance.scene.objects[0].id
+    sim = episode.privileged
+    model, data = sim.physics
+    ex = ScriptedExecutor(sim, failures=FailureConfig.off())
+    obj = sim.instance.scene.objects[0].id
     prompts = [f"pick up the {obj.replace('_', ' ')}", "go to the home pose"]
 
     # physics: time only mj_step, with the executor's actions applied in between
-    obs = env.observe()  # the executor reads simulator state, not the observation
+    obs = episode.env.observe()  # the executor reads simulator state, not the observation
     physics_steps, physics_time, control_steps = 0, 0.0, 0
     wall0 = time.perf_counter()
     while time.perf_counter() - wall0 < args.seconds:
         ex.reset(prompts[control_steps % 2])
         for _ in range(12):
             for a in ex.infer(obs).actions:
-                safe = env.safe_action(a)
+                safe = sim.safe_action(a)
                 data.ctrl[:7], data.ctrl[7:] = safe[:7], safe[7] * FINGER_TRAVEL
                 t = time.perf_counter()
                 mujoco.mj_step(model, data, nstep=25)
@@ -54,9 +55,10 @@ def main() -> None:
                 physics_steps += 25
         control_steps += 1
 
-    headless = TabletopEnv(args.task, image_size=args.size, render=False)
+    headless_episode = make_tabletop(args.task, image_size=args.size, render=False)
+    headless = headless_episode.env
     headless.reset(seed=0)
-    hx = ScriptedExecutor(headless, failures=FailureConfig.off())
+    hx = ScriptedExecutor(headless_episode.privileged, failures=FailureConfig.off())
     hobs = headless.observe()
     n_ctrl, n_skills, t0 = 0, 0, time.perf_counter()
     while time.perf_counter() - t0 < args.seconds:
@@ -68,7 +70,7 @@ def main() -> None:
                 n_ctrl += 1
     ctrl_rate = n_ctrl / (time.perf_counter() - t0)
 
-    renderer = env.renderer
+    renderer = sim.renderer
     renderer.render_pair(data)
     n_pairs, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < args.seconds:
@@ -77,7 +79,7 @@ def main() -> None:
     render_rate = n_pairs / (time.perf_counter() - t0)
 
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    env.close()
+    episode.close()
     print(f"task {args.task}, {args.size}x{args.size}, MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
     print(f"physics steps/s        {physics_steps / physics_time:10.0f}   (target >= 20000)")
     print(f"control steps/s        {ctrl_rate:10.0f}   (render=False, executor included; 25 physics steps each)")

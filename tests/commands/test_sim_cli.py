@@ -256,7 +256,7 @@ def test_failure_scale_multiplies_every_default_rate_and_rejects_impossible_ones
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     from harnesswam.commands.sim import _failures
-    from harnesswam.wam.scripted import FailureConfig
+    from harnesswam.envs.tabletop.executor import FailureConfig
 
     base, scaled = FailureConfig(), _failures(True, 2.5)
     for kind in ("missed_grasp", "drop", "partial_open", "stall"):

@@ -65,7 +65,7 @@ def _failures(enabled: bool, scale: float = 1.0) -> Any:
     """The executor's failure injection: the default rates times `scale`, or none."""
     from dataclasses import fields
 
-    from harnesswam.wam.scripted import FailureConfig
+    from harnesswam.envs.tabletop.executor import FailureConfig
 
     if not enabled:
         return FailureConfig.off()
@@ -128,26 +128,26 @@ def _write_demos(out: Path, ids: list[str], episodes: int, seed: int, failures: 
 def write_demo(writer: Any, task_id: str, seed: int, *, failures: Any, image_size: int) -> bool:
     """Record one reference episode into `writer`; return whether every stage ended true."""
     from harnesswam.data.lerobot import Segment
-    from harnesswam.envs.tabletop.rollout import SkillSegment, StepRecord, make_env_and_executor, run_reference
+    from harnesswam.envs.tabletop.rollout import SkillSegment, StepRecord, make_reference_episode, run_reference
 
-    env, executor = make_env_and_executor(task_id, seed, failures=failures, render=True, image_size=image_size)
+    episode, executor = make_reference_episode(task_id, seed, failures=failures, render=True, image_size=image_size)
     try:
-        writer.begin_episode(env.instruction)
+        writer.begin_episode(episode.env.instruction)
         segments: list[Segment] = []
-        for rec in run_reference(env, executor, retries=DEMO_RETRIES if failures.enabled else 0):
+        for rec in run_reference(episode, executor, retries=DEMO_RETRIES if failures.enabled else 0):
             match rec:
                 case StepRecord(obs=obs, action=action):
                     state = np.concatenate([obs.q, [obs.u]])
                     writer.add_frame(obs.agent_rgb, obs.wrist_rgb, state, action)
                 case SkillSegment(prompt=prompt, start=start, end=end, outcome=outcome) if end >= start:
                     segments.append(Segment(prompt, start, end, outcome))
-        stages = env.subtask_status()
+        stages = episode.judge.stage_status()
         writer.end_episode(
             segments, {"harnesswam/task_id": task_id, "harnesswam/seed": seed, "harnesswam/stages": list(stages)}
         )
         return all(stages)
     finally:
-        env.close()
+        episode.close()
 
 
 def record(
@@ -211,9 +211,9 @@ def _render_episode(
 ) -> tuple[int, tuple[tuple[str, bool], ...]]:
     import imageio.v2 as imageio
 
-    from harnesswam.envs.tabletop.rollout import StepRecord, make_env_and_executor, run_reference
+    from harnesswam.envs.tabletop.rollout import StepRecord, make_reference_episode, run_reference
 
-    env, executor = make_env_and_executor(task_id, seed, failures=failures, render=True, image_size=image_size)
+    episode, executor = make_reference_episode(task_id, seed, failures=failures, render=True, image_size=image_size)
     steps = 0
     try:
         with imageio.get_writer(
@@ -228,17 +228,17 @@ def _render_episode(
             ffmpeg_log_level="error",
             output_params=["-crf", "20", "-preset", "veryfast"],
         ) as video:
-            for rec in run_reference(env, executor, retries=DEMO_RETRIES if failures.enabled else 0):
+            for rec in run_reference(episode, executor, retries=DEMO_RETRIES if failures.enabled else 0):
                 if isinstance(rec, StepRecord):
                     frame = np.hstack([rec.obs.agent_rgb, rec.obs.wrist_rgb]) if wrist else rec.obs.agent_rgb
                     video.append_data(frame)
                     steps += 1
-            last = env.observe()
+            last = episode.env.observe()
             video.append_data(np.hstack([last.agent_rgb, last.wrist_rgb]) if wrist else last.agent_rgb)
-        names = [stage.name for stage in env.instance.stages]
-        return steps + 1, tuple(zip(names, env.subtask_status(), strict=True))
+        verdict = episode.judge.verdict()
+        return steps + 1, tuple(zip(verdict.names, verdict.stages, strict=True))
     finally:
-        env.close()
+        episode.close()
 
 
 TASKS_FORMAT = "harnesswam.tasks/v1"

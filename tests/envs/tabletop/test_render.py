@@ -9,22 +9,22 @@ import numpy as np
 import pytest
 
 from harnesswam.envs.tabletop import render as R
-from harnesswam.envs.tabletop.env import TabletopEnv
+from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
+from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
 from harnesswam.envs.tabletop.spec import COLORS
 from harnesswam.errors import UserError
-from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
 
 from .conftest import SceneTask, run_skill, standard_scene
 
 
-def _run(env: TabletopEnv, ex: ScriptedExecutor, prompt: str) -> None:
-    status = run_skill(env, ex, prompt)
+def _run(ep: TabletopEpisode, ex: ScriptedExecutor, prompt: str) -> None:
+    status = run_skill(ep.env, ex, prompt)
     assert status.phase == "done", (prompt, status)
 
 
-def _pixels(env: TabletopEnv, body: str, camera: str = "agentview") -> int:
-    model, data = env.physics
-    return int((env.renderer.segmentation(data, camera) == model.body(body).id).sum())
+def _pixels(ep: TabletopEpisode, body: str, camera: str = "agentview") -> int:
+    model, data = ep.privileged.physics
+    return int((ep.privileged.renderer.segmentation(data, camera) == model.body(body).id).sum())
 
 
 def _colour_pixels(rgb: np.ndarray, color: str, tol: float = 0.12) -> int:
@@ -35,10 +35,10 @@ def _colour_pixels(rgb: np.ndarray, color: str, tol: float = 0.12) -> int:
 
 
 @pytest.fixture(scope="module")
-def drawer_env():
-    env = TabletopEnv(SceneTask(scene_fn=lambda r: standard_scene(r, "middle_drawer")), render=True, image_size=128)
-    yield env
-    env.close()
+def drawer_ep():
+    ep = make_tabletop(SceneTask(scene_fn=lambda r: standard_scene(r, "middle_drawer")), render=True, image_size=128)
+    yield ep
+    ep.close()
 
 
 def test_explicit_mujoco_gl_is_respected(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -47,14 +47,14 @@ def test_explicit_mujoco_gl_is_respected(monkeypatch: pytest.MonkeyPatch) -> Non
 
 
 def test_egl_probe_finds_the_machine_backend_and_leaves_live_contexts_working() -> None:
-    env = TabletopEnv(SceneTask(), render=True, image_size=32)
+    ep = make_tabletop(SceneTask(), render=True, image_size=32)
     try:
-        env.reset(seed=0)
+        ep.env.reset(seed=0)
         assert R._egl_works()  # this image ships Mesa's EGL (llvmpipe)
-        env.reset(seed=1)  # a new GL context after the probe
-        assert env.observe().agent_rgb.any()
+        ep.env.reset(seed=1)  # a new GL context after the probe
+        assert ep.env.observe().agent_rgb.any()
     finally:
-        env.close()
+        ep.close()
 
 
 def test_missing_backends_name_the_debian_packages(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -76,41 +76,41 @@ def test_mujoco_imported_before_the_backend_is_chosen_is_named(monkeypatch: pyte
         R.select_gl_backend()
 
 
-def test_frames_are_uint8_of_the_configured_size_with_fast_settings(drawer_env: TabletopEnv) -> None:
-    obs = drawer_env.reset(seed=0)
+def test_frames_are_uint8_of_the_configured_size_with_fast_settings(drawer_ep: TabletopEpisode) -> None:
+    obs = drawer_ep.env.reset(seed=0)
     assert obs.agent_rgb.shape == obs.wrist_rgb.shape == (128, 128, 3) and obs.agent_rgb.dtype == np.uint8
-    model = drawer_env.physics.model
+    model = drawer_ep.privileged.physics.model
     assert model.vis.quality.offsamples == 0 and not model.light_castshadow.any()
     assert obs.agent_rgb.std() > 10 and obs.wrist_rgb.std() > 10  # real images, not blank
 
 
 @pytest.mark.parametrize("drawer", ["top_drawer", "middle_drawer", "bottom_drawer"])
 def test_object_in_closed_drawer_is_invisible_until_the_robot_opens_it(drawer: str) -> None:
-    env = TabletopEnv(SceneTask(scene_fn=lambda r: standard_scene(r, drawer)), render=True, image_size=128)
+    ep = make_tabletop(SceneTask(scene_fn=lambda r: standard_scene(r, drawer)), render=True, image_size=128)
     try:
-        env.reset(seed=1)
-        assert env.symbolic_state().location["blue_cylinder"] == drawer
-        assert _pixels(env, "blue_cylinder") == 0
-        assert _colour_pixels(env.observe().agent_rgb, "blue") == 0
-        _run(env, ScriptedExecutor(env, failures=FailureConfig.off()), f"open the {drawer.replace('_', ' ')}")
-        _run(env, ScriptedExecutor(env, failures=FailureConfig.off()), "go to the home pose")
-        assert env.symbolic_state().location["blue_cylinder"] == drawer
-        assert _pixels(env, "blue_cylinder") >= 8  # at 128 px; the top drawer is the farthest from the camera
-        assert _colour_pixels(env.observe().agent_rgb, "blue") >= 4
+        ep.env.reset(seed=1)
+        assert ep.privileged.symbolic_state().location["blue_cylinder"] == drawer
+        assert _pixels(ep, "blue_cylinder") == 0
+        assert _colour_pixels(ep.env.observe().agent_rgb, "blue") == 0
+        _run(ep, ScriptedExecutor(ep.privileged, failures=FailureConfig.off()), f"open the {drawer.replace('_', ' ')}")
+        _run(ep, ScriptedExecutor(ep.privileged, failures=FailureConfig.off()), "go to the home pose")
+        assert ep.privileged.symbolic_state().location["blue_cylinder"] == drawer
+        assert _pixels(ep, "blue_cylinder") >= 8  # at 128 px; the top drawer is the farthest from the camera
+        assert _colour_pixels(ep.env.observe().agent_rgb, "blue") >= 4
     finally:
-        env.close()
+        ep.close()
 
 
-def test_object_in_the_bin_is_invisible_from_the_agent_view_until_taken_out(drawer_env: TabletopEnv) -> None:
-    drawer_env.reset(seed=2)
-    assert drawer_env.symbolic_state().location["green_cube"] == "bin"
-    assert _pixels(drawer_env, "green_cube") == 0
-    _run(drawer_env, ScriptedExecutor(drawer_env, failures=FailureConfig.off()), "pick up the green cube")
-    assert _pixels(drawer_env, "green_cube") > 20
+def test_object_in_the_bin_is_invisible_from_the_agent_view_until_taken_out(drawer_ep: TabletopEpisode) -> None:
+    drawer_ep.env.reset(seed=2)
+    assert drawer_ep.privileged.symbolic_state().location["green_cube"] == "bin"
+    assert _pixels(drawer_ep, "green_cube") == 0
+    _run(drawer_ep, ScriptedExecutor(drawer_ep.privileged, failures=FailureConfig.off()), "pick up the green cube")
+    assert _pixels(drawer_ep, "green_cube") > 20
 
 
 def test_renderer_close_is_idempotent() -> None:
-    env = TabletopEnv(SceneTask(), render=True, image_size=32)
-    env.reset(seed=0)
-    env.close()
-    env.close()
+    ep = make_tabletop(SceneTask(), render=True, image_size=32)
+    ep.env.reset(seed=0)
+    ep.close()
+    ep.close()

@@ -11,7 +11,7 @@ from harnesswam.envs.tabletop.rollout import (
     SkillSegment,
     StepRecord,
     executor_seed,
-    make_env_and_executor,
+    make_reference_episode,
     motor_order,
     run_episode,
     run_reference,
@@ -34,44 +34,44 @@ def test_reference_plan_completes_every_task_on_five_seeds(task_id: str) -> None
 
 
 def test_records_and_segments_tile_the_episode() -> None:
-    env, executor = make_env_and_executor("tabletop/counting-press-interleaved-v0", 1)
+    ep, executor = make_reference_episode("tabletop/counting-press-interleaved-v0", 1)
     try:
-        plan = env.reference_plan()
-        records = list(run_reference(env, executor))
+        plan = ep.judge.reference_plan()
+        records = list(run_reference(ep, executor))
         steps = [r for r in records if isinstance(r, StepRecord)]
         segments = [r for r in records if isinstance(r, SkillSegment)]
         motor = [n for n in motor_order(plan) if n["kind"] == "motor"]
         assert [s.node_id for s in segments] == [n["id"] for n in motor], "one segment per motor node, in order"
-        assert [r.obs.step for r in steps] == list(range(len(steps))) == list(range(env.step_index))
+        assert [r.obs.step for r in steps] == list(range(len(steps))) == list(range(ep.privileged.step_index))
         assert segments[0].start == 0 and segments[-1].end == len(steps) - 1
         assert all(b.start == a.end + 1 for a, b in itertools.pairwise(segments))
         for seg in segments:
             assert {r.skill for r in steps[seg.start : seg.end + 1]} == {segments.index(seg)}
         assert segments[0].prompt == "press the button" and segments[-1].prompt == "press the button"
         assert all(r.action.shape == (8,) and np.isfinite(r.action).all() for r in steps)
-        assert all(env.subtask_status())
+        assert all(ep.judge.stage_status())
     finally:
-        env.close()
+        ep.close()
 
 
 def test_an_extra_press_makes_exactly_n_false_in_the_env() -> None:
-    env, executor = make_env_and_executor("tabletop/counting-press-v0", 0)
+    ep, executor = make_reference_episode("tabletop/counting-press-v0", 0)
     try:
-        list(run_reference(env, executor))
-        assert env.subtask_status() == (True, True)
+        list(run_reference(ep, executor))
+        assert ep.judge.stage_status() == (True, True)
         executor.reset("press the button")
-        obs = env.observe()
+        obs = ep.env.observe()
         while executor.status.phase == "running":
             for action in executor.infer(obs).actions:
-                obs = env.step(action)
-        assert env.symbolic_state().button_presses == env.instance.params["n"] + 1
-        assert env.subtask_status() == (False, True)
+                obs = ep.env.step(action)
+        assert ep.privileged.symbolic_state().button_presses == ep.privileged.instance.params["n"] + 1
+        assert ep.judge.stage_status() == (False, True)
     finally:
-        env.close()
+        ep.close()
 
 
 def test_failed_skills_are_labelled_and_a_dropped_object_is_picked_again() -> None:
-    from harnesswam.wam.scripted import FailureConfig
+    from harnesswam.envs.tabletop.executor import FailureConfig
 
     always_drop = FailureConfig(missed_grasp=0.0, drop=1.0, partial_open=0.0, stall=0.0)
     result = run_episode("tabletop/sequence-refill-v0", 0, failures=always_drop, retries=1)
@@ -86,7 +86,7 @@ def test_failed_skills_are_labelled_and_a_dropped_object_is_picked_again() -> No
 
 
 def test_episodes_of_different_tasks_on_one_seed_draw_independent_failures() -> None:
-    from harnesswam.wam.scripted import FailureConfig
+    from harnesswam.envs.tabletop.executor import FailureConfig
 
     def draws(task_id: str, seed: int) -> list[str | None]:
         rng = np.random.default_rng(executor_seed(task_id, seed))

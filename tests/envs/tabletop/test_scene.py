@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from harnesswam.envs.tabletop import scene as S
-from harnesswam.envs.tabletop.env import TabletopEnv
+from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
 from harnesswam.envs.tabletop.spec import (
     CONTAINER_SLOTS,
     DRAWERS,
@@ -57,47 +57,47 @@ SCENES = _variants()
 TASK_SEEDS = (0, 1, 2)
 
 
-def _no_warnings(env: TabletopEnv) -> list[int]:
-    return [int(w.number) for w in env.physics.data.warning]
+def _no_warnings(ep: TabletopEpisode) -> list[int]:
+    return [int(w.number) for w in ep.privileged.physics.data.warning]
 
 
 @pytest.mark.parametrize("name", sorted(SCENES))
 def test_scene_compiles_and_steps_one_second_under_random_actions(name: str) -> None:
     spec = SCENES[name]
-    env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
-    env.reset(seed=1)
+    ep = make_tabletop(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
+    ep.env.reset(seed=1)
     rng = np.random.default_rng(7)
     lo, hi = np.append(S.JOINT_LIMITS, [[0, 1]], axis=0).T
     for _ in range(20):  # 20 control steps x 50 ms = 1 s
-        env.step(rng.uniform(lo, hi))
-    assert env.physics.data.time == pytest.approx(1.0 + 100 * 0.002, abs=1e-9)
-    assert not any(_no_warnings(env)), f"{name}: MuJoCo warnings {_no_warnings(env)}"
-    assert np.all(np.isfinite(env.physics.data.qpos))
+        ep.env.step(rng.uniform(lo, hi))
+    assert ep.privileged.physics.data.time == pytest.approx(1.0 + 100 * 0.002, abs=1e-9)
+    assert not any(_no_warnings(ep)), f"{name}: MuJoCo warnings {_no_warnings(ep)}"
+    assert np.all(np.isfinite(ep.privileged.physics.data.qpos))
 
 
-def _one_second_of_random_actions(env: TabletopEnv, rng: np.random.Generator) -> None:
+def _one_second_of_random_actions(ep: TabletopEpisode, rng: np.random.Generator) -> None:
     lo, hi = np.append(S.JOINT_LIMITS, [[0, 1]], axis=0).T
     for _ in range(20):  # 20 control steps x 50 ms = 1 s
-        env.step(rng.uniform(lo, hi))
+        ep.env.step(rng.uniform(lo, hi))
 
 
 @pytest.mark.parametrize("seed", TASK_SEEDS)
 @pytest.mark.parametrize("task_id", _registered_task_ids())
 def test_every_task_steps_one_second_without_warnings_on_several_seeds(task_id: str, seed: int) -> None:
-    env = TabletopEnv(task_id, render=False)
-    env.reset(seed)
-    t0 = env.physics.data.time
-    _one_second_of_random_actions(env, np.random.default_rng(100 + seed))
-    assert env.physics.data.time - t0 == pytest.approx(1.0, abs=1e-9)
-    assert not any(_no_warnings(env)), f"{task_id} seed {seed}: MuJoCo warnings {_no_warnings(env)}"
-    assert np.all(np.isfinite(env.physics.data.qpos))
+    ep = make_tabletop(task_id, render=False)
+    ep.env.reset(seed)
+    t0 = ep.privileged.physics.data.time
+    _one_second_of_random_actions(ep, np.random.default_rng(100 + seed))
+    assert ep.privileged.physics.data.time - t0 == pytest.approx(1.0, abs=1e-9)
+    assert not any(_no_warnings(ep)), f"{task_id} seed {seed}: MuJoCo warnings {_no_warnings(ep)}"
+    assert np.all(np.isfinite(ep.privileged.physics.data.qpos))
 
 
 def test_objects_start_where_the_spec_says() -> None:
     spec = _variants()["crowded"]
-    env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
-    env.reset(seed=0)
-    loc = env.symbolic_state().location
+    ep = make_tabletop(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
+    ep.env.reset(seed=0)
+    loc = ep.privileged.symbolic_state().location
     assert loc == {
         "red_cube": "bowl",
         "green_cube": "bowl",
@@ -106,14 +106,17 @@ def test_objects_start_where_the_spec_says() -> None:
         "purple_cylinder": "bottom_drawer",
         "orange_cylinder": "bottom_drawer",
     }
-    assert env.symbolic_state().drawer_opening["middle_drawer"] == pytest.approx(0.5, abs=0.01)
-    assert env.symbolic_state().holding is None and env.symbolic_state().gripper_opening == pytest.approx(1.0, abs=0.02)
+    assert ep.privileged.symbolic_state().drawer_opening["middle_drawer"] == pytest.approx(0.5, abs=0.01)
+    assert (
+        ep.privileged.symbolic_state().holding is None
+        and ep.privileged.symbolic_state().gripper_opening == pytest.approx(1.0, abs=0.02)
+    )
 
 
 def test_home_pose_points_the_tool_straight_down_at_transit_height() -> None:
-    env = TabletopEnv(SceneTask(), render=False)
-    env.reset(seed=0)
-    m, d = env.physics
+    ep = make_tabletop(SceneTask(), render=False)
+    ep.env.reset(seed=0)
+    m, d = ep.privileged.physics
     assert np.allclose(d.site_xpos[m.site("tcp").id], (0.45, 0.0, 0.30), atol=2e-3)
     assert np.allclose(d.site_xmat[m.site("tcp").id].reshape(3, 3) @ [0, 0, 1], (0, 0, -1), atol=1e-3)
 
@@ -143,11 +146,11 @@ def test_locations_come_from_geometry(pos: tuple[float, float, float], where: st
         containers=tuple(ContainerSpec(k, k, CONTAINER_SLOTS[s]) for k, s in zip(("plate", "bowl", "bin"),
                          ("c0", "c1", "c2"), strict=True)),
     )  # fmt: skip
-    env = TabletopEnv(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
-    env.reset(seed=0)
-    model, data = env.physics
+    ep = make_tabletop(SceneTask(scene_fn=lambda _r: spec, stages_fn=tuple), render=False)
+    ep.env.reset(seed=0)
+    model, data = ep.privileged.physics
     adr = model.joint("red_cube_free").qposadr[0]
     data.qpos[adr : adr + 3] = pos  # test only: put the object there and read its location
     data.qvel[model.joint("red_cube_free").dofadr[0] :][:6] = 0
-    env.step(env.last_command)
-    assert env.symbolic_state().location["red_cube"] == where
+    ep.env.step(ep.privileged.last_command)
+    assert ep.privileged.symbolic_state().location["red_cube"] == where

@@ -1,8 +1,11 @@
-"""The gymnasium face of `TabletopEnv` (ids ``harnesswam/tabletop-<name>-v0``, see `env.register_gym_envs`).
+"""The gymnasium face of a tabletop episode (ids ``harnesswam/tabletop-<name>-v0``, registered on import of
+`harnesswam.envs.tabletop`; see `env.register_gym_envs`).
 
 Observation: a dict of ``agent`` and ``wrist`` (HxWx3 uint8), ``q`` (7 joints, rad) and ``u`` (gripper opening,
 shape (1,)). Reward: the fraction of stage predicates met so far (0 for a task without stages); terminated when
-all are met; truncated when the task's step budget is spent; ``info["subtask_status"]`` holds the predicates.
+all are met; truncated when the task's step budget is spent. Reward and termination are computed from the
+episode's judge inside the wrapper; the predicates themselves (privileged) stay out of ``info`` unless the
+wrapper is built with ``stage_info=True``, which adds ``info["stage_status"]`` (a tuple of bools) to every step.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from harnesswam.envs.tabletop.env import ACTION_DIM, JOINT_HI, JOINT_LO, N_JOINTS, TabletopEnv
+from harnesswam.envs.tabletop.env import ACTION_DIM, JOINT_HI, JOINT_LO, N_JOINTS, make_tabletop
 from harnesswam.envs.tabletop.spec import TaskDef
 from harnesswam.types import Observation
 
@@ -24,12 +27,21 @@ class TabletopGymEnv(gymnasium.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012 (gymnasium's convention)
 
     def __init__(
-        self, task: str | TaskDef, image_size: int = 256, render_mode: str | None = None, render: bool = True
+        self,
+        task: str | TaskDef,
+        image_size: int = 256,
+        render_mode: str | None = None,
+        render: bool = True,
+        stage_info: bool = False,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not isinstance(stage_info, bool):
+            raise ValueError(f"stage_info must be a bool, got {stage_info!r}")
         self.render_mode = render_mode
-        self.env = TabletopEnv(task, image_size=image_size, render=render)
+        self.stage_info = stage_info  # whether info carries the privileged stage predicates
+        episode = make_tabletop(task, image_size=image_size, render=render)
+        self._env, self._judge = episode.env, episode.judge
         img = spaces.Box(0, 255, shape=(image_size, image_size, 3), dtype=np.uint8)
         self.observation_space = spaces.Dict({
             "agent": img,
@@ -55,16 +67,17 @@ class TabletopGymEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
         episode_seed = seed if seed is not None else int(self.np_random.integers(2**31 - 1))
-        self._last = self.env.reset(episode_seed)
-        return self._to_dict(self._last), {"instruction": self.env.instruction, "seed": episode_seed}
+        self._last = self._env.reset(episode_seed)
+        return self._to_dict(self._last), {"instruction": self._env.instruction, "seed": episode_seed}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
-        self._last = self.env.step(np.asarray(action, dtype=np.float64))
-        status = self.env.subtask_status()
+        self._last = self._env.step(np.asarray(action, dtype=np.float64))
+        status = self._judge.stage_status()
         reward = float(np.mean(status)) if status else 0.0
         terminated = bool(status) and all(status)
-        truncated = self._last.step >= self.env.step_budget
-        return self._to_dict(self._last), reward, terminated, truncated, {"subtask_status": status}
+        truncated = self._last.step >= self._env.step_budget
+        info = {"stage_status": status} if self.stage_info else {}
+        return self._to_dict(self._last), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array" and self._last is not None:
@@ -72,4 +85,4 @@ class TabletopGymEnv(gymnasium.Env):
         return None
 
     def close(self) -> None:
-        self.env.close()
+        self._env.close()

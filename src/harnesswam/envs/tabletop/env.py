@@ -1,324 +1,218 @@
-"""The tabletop environment: one MuJoCo episode of a task, behind the `envs.base.Env` protocol.
+"""The tabletop suite's three faces of one episode, and the constructor that hands them out.
 
-Control: one step = 50 ms = `control_substeps` (25) physics steps of 2 ms. An action is float64
-``[7 joint targets (rad), gripper opening target in [0, 1]]``. Before it reaches the simulator every action is
-clipped (the safety invariant): joint targets to the joint limits, toward the measured joints by at most
-`MAX_TRACKING_ERROR`, then to at most `MAX_JOINT_DELTA` per step from the previous command (the final clip, so
-the rate bound always holds); the gripper target to [0, 1] and at most `MAX_GRIPPER_DELTA` per step.
+`make_tabletop(task)` builds one privileged `TabletopSim` core and returns a `TabletopEpisode` of
 
-Grasping is physical: after each control step, if the gripper is being commanded closed and both finger pads
-touch the same object (or a drawer handle), a weld between hand and that body is switched on at the current
-relative pose; it is switched off as soon as the gripper is commanded open again. Nothing moves without the
-fingers closing on it.
+- `env`, a `TabletopEnv`: the `envs.base.Env` the runtime drives. Its public names are exactly the protocol's
+  (task_id, instruction, step_budget, reset, step, observe, embodiment_state, drive_to, close); nothing on it
+  returns simulator truth, so nothing privileged can reach a Task Manager through it;
+- `judge`, a `TabletopJudge`: the `envs.base.EpisodeJudge` (stage predicates psi, reference plan, verdict), for
+  evaluation and demonstrations only;
+- `privileged`, a `TabletopPrivileged`: simulator truth (symbolic state, physics, the sampled instance, the last
+  command), for the scripted executor and for tests.
 
-With ``render=False`` no GL context is created and `Observation` images are read-only zero arrays of the right
-shape (for fast rollouts and tests). `symbolic_state()`, `instance` and `physics` are privileged: for scoring,
-demonstrations and the scripted executor only, never for a Task Manager.
+`TabletopEnv(task)` alone builds an env with a core no one else holds (a runtime that needs no judge).
+The simulation itself (control, clipping, grasping) is documented in `core`.
 """
 
 from __future__ import annotations
 
 import copy
 import importlib
-from typing import Any, NamedTuple
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from harnesswam.envs.tabletop import scene as S
-from harnesswam.envs.tabletop.render import DualCameraRenderer, RenderConfig, import_mujoco
-from harnesswam.envs.tabletop.spec import DRAWERS, SymbolicState, TaskDef, TaskInstance
-from harnesswam.envs.tabletop.symbolic import SymbolicReader
+from harnesswam.envs.base import Verdict
+from harnesswam.envs.tabletop.core import (
+    ACTION_DIM,
+    CONTROL_DT,
+    CONTROL_SUBSTEPS,
+    JOINT_HI,
+    JOINT_LO,
+    MAX_GRIPPER_DELTA,
+    MAX_IMAGE_SIZE,
+    MAX_JOINT_DELTA,
+    MAX_TRACKING_ERROR,
+    N_JOINTS,
+    Physics,
+    TabletopSim,
+    resolve_task,
+)
+from harnesswam.envs.tabletop.render import DualCameraRenderer
+from harnesswam.envs.tabletop.spec import SymbolicState, TaskDef, TaskInstance
 from harnesswam.errors import UserError
 from harnesswam.types import EmbodimentState, Observation
 
-N_JOINTS = len(S.ARM_JOINTS)
-ACTION_DIM = N_JOINTS + 1
-CONTROL_SUBSTEPS = 25  # physics steps per control step (2 ms each -> 50 ms, 20 Hz)
-CONTROL_DT = 0.05  # seconds per control step
-MAX_IMAGE_SIZE = 1024  # pixels: largest camera resolution (a square frame pair at 1024 is 6 MB)
-MAX_JOINT_DELTA = 0.08  # rad: largest change of a joint target per control step (1.6 rad/s)
-MAX_GRIPPER_DELTA = 0.25  # largest change of the gripper target per control step
-MAX_TRACKING_ERROR = 0.35  # rad: joint targets stay within this of the measured joints (bounds actuator force)
-DRIVE_TOL_Q = 0.01  # rad: drive_to stops when every joint is this close to its target ...
-DRIVE_TOL_U = 0.03  # ... the gripper opening this close ...
-DRIVE_TOL_QVEL = 0.05  # rad/s ... and the arm has come to rest
-SETTLE_SUBSTEPS = 100  # physics steps run at reset so that objects come to rest before step 0
-JOINT_LO = np.array([lo for lo, _ in S.JOINT_LIMITS])
-JOINT_HI = np.array([hi for _, hi in S.JOINT_LIMITS])
-
-
-class Physics(NamedTuple):
-    """The live MuJoCo model and data of the current episode (privileged)."""
-
-    model: Any
-    data: Any
-
-
-def resolve_task(task: str | TaskDef) -> TaskDef:
-    """A TaskDef object as is, or a task id looked up in the task registry."""
-    if not isinstance(task, str):
-        return task
-    try:
-        tasks = importlib.import_module("harnesswam.envs.tabletop.tasks")
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith("harnesswam.envs.tabletop.tasks"):
-            raise UserError(f"unknown task {task!r}: the tabletop task registry is not available") from None
-        raise
-    return tasks.get_task(task)
+__all__ = [
+    "ACTION_DIM",
+    "CONTROL_DT",
+    "CONTROL_SUBSTEPS",
+    "GYM_NAMESPACE",
+    "JOINT_HI",
+    "JOINT_LO",
+    "MAX_GRIPPER_DELTA",
+    "MAX_IMAGE_SIZE",
+    "MAX_JOINT_DELTA",
+    "MAX_TRACKING_ERROR",
+    "N_JOINTS",
+    "Physics",
+    "TabletopEnv",
+    "TabletopEpisode",
+    "TabletopJudge",
+    "TabletopPrivileged",
+    "gym_id",
+    "make_gym_env",
+    "make_tabletop",
+    "register_gym_envs",
+    "resolve_task",
+]
 
 
 class TabletopEnv:
-    """One tabletop task: `reset(seed)` samples an episode, `step(action)` advances 50 ms."""
+    """The Env the runtime drives: observations out, safety-clipped joint actions in (see `envs.base.Env`)."""
 
-    def __init__(
-        self,
-        task: str | TaskDef,
-        image_size: int = 256,
-        control_substeps: int = CONTROL_SUBSTEPS,
-        render: bool = True,
-        render_config: RenderConfig | None = None,
-    ) -> None:
-        if not 0 < image_size <= MAX_IMAGE_SIZE or control_substeps <= 0:
-            raise UserError(
-                f"image_size must be in 1..{MAX_IMAGE_SIZE} and control_substeps positive, got "
-                f"{image_size}, {control_substeps}"
-            )
-        self._task = resolve_task(task)
-        self.task_id: str = self._task.id
-        self.step_budget: int = int(self._task.step_budget)
-        self.instruction: str = ""
-        self._substeps = control_substeps
-        self._render = render
-        self._render_config = render_config or RenderConfig(width=image_size, height=image_size)
-        self._mj = import_mujoco(render)
-        self._renderer: DualCameraRenderer | None = None
-        self._instance: TaskInstance | None = None
-        self._blank = np.zeros((self._render_config.height, self._render_config.width, 3), dtype=np.uint8)
-        self._blank.flags.writeable = False
+    __slots__ = ("_sim",)
 
-    # ----- episode -------------------------------------------------------------------------------------------
+    def __init__(self, task: str | TaskDef, **options: Any) -> None:
+        """`options` are `TabletopSim`'s: image_size=256, control_substeps=25, render=True, render_config=None."""
+        self._sim = TabletopSim(task, **options)
+
+    @property
+    def task_id(self) -> str:
+        """The task's versioned id."""
+        return self._sim.task_id
+
+    @property
+    def instruction(self) -> str:
+        """The instruction of the current episode ("" before the first reset)."""
+        return self._sim.instruction
+
+    @property
+    def step_budget(self) -> int:
+        """The task's control-step budget Omega."""
+        return self._sim.step_budget
+
     def reset(self, seed: int | None = None) -> Observation:
         """Sample the episode from `np.random.default_rng(seed)`, build its scene and return step 0."""
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0):
-            raise UserError(f"seed must be a non-negative integer, got {seed!r}")
-        rng = np.random.default_rng(seed)
-        inst = self._task.sample(rng)
-        built = S.build_scene(inst.scene)
-        model = self._mj.MjModel.from_xml_string(built.xml)
-        data = self._mj.MjData(model)
-        self._instance, self._built, self.instruction = inst, built, inst.instruction
-        self._model, self._data = model, data
-        self._ids(model)
-        for name, value in built.initial_qpos.items():
-            data.qpos[model.joint(name).qposadr[0]] = value
-        data.ctrl[:N_JOINTS] = S.HOME_Q
-        data.ctrl[N_JOINTS:] = S.FINGER_TRAVEL
-        self._mj.mj_forward(model, data)
-        self._mj.mj_step(model, data, nstep=SETTLE_SUBSTEPS)
-        self._reader = SymbolicReader(model, data, inst.scene)
-        self._step, self._presses, self._button_down, self._grip_u = 0, 0, False, 1.0
-        self._u_cmd = 1.0
-        self._status = [False] * len(inst.stages)
-        self._make_renderer(model)
-        self._update_stages()
-        return self.observe()
-
-    def _ids(self, model: Any) -> None:
-        self._qadr = np.array([model.joint(j).qposadr[0] for j in S.ARM_JOINTS])
-        self._dadr = np.array([model.joint(j).dofadr[0] for j in S.ARM_JOINTS])
-        self._pads = (model.geom("finger_left_pad").id, model.geom("finger_right_pad").id)
-        self._hand = model.body("hand").id
-        objects = [o.id for o in self._instance.scene.objects]
-        self._grasp_geom: dict[int, str] = {model.geom(f"{o}_geom").id: o for o in objects}
-        self._grasp_geom |= {model.geom(f"{d}_handle").id: d for d in DRAWERS}
-        self._weld = {t: model.equality(f"grasp_{t}").id for t in [*objects, *DRAWERS]}
-
-    def _make_renderer(self, model: Any) -> None:
-        if not self._render:
-            return
-        if self._renderer is not None:
-            self._renderer.close()
-        self._renderer = None
-        self._renderer = DualCameraRenderer(model, self._render_config)
-
-    def close(self) -> None:
-        """Release the renderer's GL context."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
-    def _require_episode(self) -> None:
-        if self._instance is None:
-            raise UserError("the environment has no episode yet: call reset(seed) first")
-
-    # ----- control -------------------------------------------------------------------------------------------
-    def safe_action(self, action: np.ndarray) -> np.ndarray:
-        """The action after the safety clipping described in the module docstring (does not step)."""
-        self._require_episode()
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (ACTION_DIM,):
-            raise UserError(f"action must have shape ({ACTION_DIM},) [7 joint targets, gripper], got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise UserError(f"action has non-finite entries: {a.tolist()}")
-        prev = self._data.ctrl[:N_JOINTS]
-        meas = self._data.qpos[self._qadr]
-        q = np.clip(a[:N_JOINTS], JOINT_LO, JOINT_HI)
-        q = np.clip(q, meas - MAX_TRACKING_ERROR, meas + MAX_TRACKING_ERROR)
-        q = np.clip(q, prev - MAX_JOINT_DELTA, prev + MAX_JOINT_DELTA)
-        q = np.clip(q, JOINT_LO, JOINT_HI)
-        u = float(np.clip(a[N_JOINTS], 0.0, 1.0))
-        u = float(np.clip(u, self._u_cmd - MAX_GRIPPER_DELTA, self._u_cmd + MAX_GRIPPER_DELTA))
-        return np.concatenate([q, [u]])
+        return self._sim.reset(seed)
 
     def step(self, action: np.ndarray) -> Observation:
         """Clip `action` for safety, apply it for one control step and return the new observation."""
-        safe = self.safe_action(action)
-        self._data.ctrl[:N_JOINTS] = safe[:N_JOINTS]
-        self._data.ctrl[N_JOINTS:] = safe[N_JOINTS] * S.FINGER_TRAVEL
-        self._u_cmd = float(safe[N_JOINTS])
-        self._mj.mj_step(self._model, self._data, nstep=self._substeps)
-        self._update_grasp()
-        self._update_button()
-        self._step += 1
-        self._update_stages()
-        return self.observe()
+        return self._sim.step(action)
 
-    @property
-    def last_command(self) -> np.ndarray:
-        """The last action that reached the simulator (after clipping); privileged."""
-        self._require_episode()
-        return np.concatenate([self._data.ctrl[:N_JOINTS], [self._u_cmd]])
-
-    def drive_to(self, target: EmbodimentState, max_steps: int) -> Observation:
-        """Joint-space control of arm and gripper toward `target` until within tolerance or `max_steps` steps."""
-        self._require_episode()
-        q0 = np.asarray(target.q, dtype=np.float64)
-        if q0.shape != (N_JOINTS,):
-            raise UserError(f"drive_to target needs {N_JOINTS} joints, got {q0.shape[0]}")
-        action = np.concatenate([q0, [float(target.u)]])
-        for _ in range(max_steps):
-            if self._reached(q0, float(target.u)):
-                break
-            self.step(action)
-        return self.observe()
-
-    def _reached(self, q0: np.ndarray, u0: float) -> bool:
-        q = self._data.qpos[self._qadr]
-        qvel = self._data.qvel[self._dadr]
-        return bool(
-            np.max(np.abs(q - q0)) < DRIVE_TOL_Q
-            and abs(self._reader.gripper_opening() - u0) < DRIVE_TOL_U
-            and np.max(np.abs(qvel)) < DRIVE_TOL_QVEL
-        )
-
-    # ----- grasp and button ----------------------------------------------------------------------------------
-    def _update_grasp(self) -> None:
-        d = self._data
-        held = next((t for t, e in self._weld.items() if d.eq_active[e]), None)
-        if held is not None:
-            if self._u_cmd > self._grip_u + 0.05:  # commanded open beyond the grasp width: release
-                d.eq_active[self._weld[held]] = 0
-            return
-        if self._u_cmd >= self._reader.gripper_opening() - 0.01:  # not squeezing
-            return
-        touching: dict[int, set[str]] = {self._pads[0]: set(), self._pads[1]: set()}
-        for g1, g2 in d.contact.geom[: d.ncon]:
-            for pad, other in ((g1, g2), (g2, g1)):
-                if pad in touching and other in self._grasp_geom:
-                    touching[pad].add(self._grasp_geom[other])
-        both = touching[self._pads[0]] & touching[self._pads[1]]
-        if both:
-            self._attach(sorted(both)[0])
-
-    def _attach(self, target: str) -> None:
-        m, d, mj = self._model, self._data, self._mj
-        b1, b2 = self._hand, m.body(target).id
-        eq = self._weld[target]
-        r1 = d.xmat[b1].reshape(3, 3)
-        m.eq_data[eq][:3] = 0.0
-        m.eq_data[eq][3:6] = r1.T @ (d.xpos[b2] - d.xpos[b1])
-        q1c = np.zeros(4)
-        mj.mju_negQuat(q1c, d.xquat[b1])
-        rel = np.zeros(4)
-        mj.mju_mulQuat(rel, q1c, d.xquat[b2])
-        m.eq_data[eq][6:10] = rel
-        m.eq_data[eq][10] = 1.0
-        d.eq_active[eq] = 1
-        self._grip_u = self._reader.gripper_opening()
-
-    def _update_button(self) -> None:
-        depth = self._reader.button_depth()
-        if not self._button_down and depth >= S.PRESS_DOWN:
-            self._button_down = True
-        elif self._button_down and depth <= S.PRESS_UP:
-            self._button_down = False
-            self._presses += 1
-
-    def _update_stages(self) -> None:
-        self._symbolic = self._reader.read(self._step, self._presses)
-        for k, stage in enumerate(self._instance.stages):
-            self._status[k] = bool(stage.update(self._symbolic))  # stages latch themselves (or judge at the end)
-
-    # ----- observation and metrics ---------------------------------------------------------------------------
     def observe(self) -> Observation:
         """The current observation (renders both cameras unless render=False)."""
-        self._require_episode()
-        if self._renderer is not None:
-            agent, wrist = self._renderer.render_pair(self._data)
-        else:
-            agent, wrist = self._blank, self._blank
-        return Observation(
-            agent_rgb=agent,
-            wrist_rgb=wrist,
-            q=self._data.qpos[self._qadr].copy(),
-            u=self._reader.gripper_opening(),
-            step=self._step,
-        )
+        return self._sim.observe()
 
     def embodiment_state(self) -> EmbodimentState:
         """Measured arm joints and gripper opening."""
-        self._require_episode()
-        return EmbodimentState(q=tuple(float(x) for x in self._data.qpos[self._qadr]), u=self._reader.gripper_opening())
+        return self._sim.embodiment_state()
 
-    def subtask_status(self) -> tuple[bool, ...]:
-        """Stage predicates psi_1..psi_K as of the latest step (simulator truth; metrics only).
+    def drive_to(self, target: EmbodimentState, max_steps: int) -> Observation:
+        """Joint-space control of arm and gripper toward `target` until within tolerance or `max_steps` steps."""
+        return self._sim.drive_to(target, max_steps)
+
+    def close(self) -> None:
+        """Release the renderer's GL context."""
+        self._sim.close()
+
+
+class TabletopJudge:
+    """The `envs.base.EpisodeJudge` of a tabletop episode: reads the stages the core updates every step."""
+
+    __slots__ = ("_sim",)
+
+    def __init__(self, sim: TabletopSim) -> None:
+        self._sim = sim
+
+    def stage_names(self) -> tuple[str, ...]:
+        """One name per stage predicate of the current episode."""
+        return tuple(stage.name for stage in self._sim.instance.stages)
+
+    def stage_status(self) -> tuple[bool, ...]:
+        """Stage predicates psi_1..psi_K as of the latest step.
 
         Each stage's `update` runs once per control step (and at reset); its latest return value is reported.
         Stages latch themselves ("has happened") or are end-judged ("holds now", e.g. exactly N presses)."""
-        self._require_episode()
-        return tuple(self._status)
+        return self._sim.stage_status()
 
     def reference_plan(self) -> dict[str, Any]:
         """A copy of the episode's reference decomposition (plan diagnostics and demos only)."""
-        self._require_episode()
-        return copy.deepcopy(self._instance.reference_plan)
+        return copy.deepcopy(self._sim.instance.reference_plan)
 
-    def symbolic_state(self) -> SymbolicState:
-        """Simulator truth in symbols at the current step (privileged)."""
-        self._require_episode()
-        return self._symbolic
+    def verdict(self) -> Verdict:
+        """The stages as they stand now; `success` when all hold, `sr_sub` the fraction that holds."""
+        return Verdict(self.stage_names(), self.stage_status())
+
+
+class TabletopPrivileged:
+    """Simulator truth of a tabletop episode: for the scripted executor (an oracle) and tests, never a Task
+    Manager. Read-only by convention; `physics` is the live (model, data)."""
+
+    __slots__ = ("_sim",)
+
+    def __init__(self, sim: TabletopSim) -> None:
+        self._sim = sim
 
     @property
     def instance(self) -> TaskInstance:
-        """The sampled episode (privileged)."""
-        self._require_episode()
-        return self._instance
+        """The sampled episode (scene, stages, reference plan, hidden parameters)."""
+        return self._sim.instance
 
     @property
     def physics(self) -> Physics:
-        """The live (model, data) (privileged; the scripted executor reads it)."""
-        self._require_episode()
-        return Physics(self._model, self._data)
+        """The live (model, data) of the current episode."""
+        return self._sim.physics
 
     @property
-    def renderer(self) -> DualCameraRenderer | None:
-        """The dual-camera renderer (None with render=False)."""
-        return self._renderer
+    def last_command(self) -> np.ndarray:
+        """The last action that reached the simulator (after clipping)."""
+        return self._sim.last_command
 
     @property
     def step_index(self) -> int:
         """Control steps since reset."""
-        return self._step
+        return self._sim.step_index
+
+    @property
+    def renderer(self) -> DualCameraRenderer | None:
+        """The dual-camera renderer (None with render=False)."""
+        return self._sim.renderer
+
+    def symbolic_state(self) -> SymbolicState:
+        """Simulator truth in symbols at the current step."""
+        return self._sim.symbolic_state()
+
+    def embodiment_state(self) -> EmbodimentState:
+        """Measured arm joints and gripper opening."""
+        return self._sim.embodiment_state()
+
+    def safe_action(self, action: np.ndarray) -> np.ndarray:
+        """`action` after the safety clipping (does not step)."""
+        return self._sim.safe_action(action)
+
+
+@dataclass(frozen=True)
+class TabletopEpisode:
+    """The three faces of one tabletop core: hand `env` to the runtime, `judge` to evaluation and demos,
+    `privileged` to the scripted executor."""
+
+    env: TabletopEnv
+    judge: TabletopJudge
+    privileged: TabletopPrivileged
+
+    def close(self) -> None:
+        """Release the renderer's GL context."""
+        self.env.close()
+
+
+def make_tabletop(task: str | TaskDef, **options: Any) -> TabletopEpisode:
+    """An env, its judge and its privileged handle over one new core of `task` (call `env.reset(seed)` next);
+    `options` are `TabletopSim`'s: image_size=256, control_substeps=25, render=True, render_config=None."""
+    env = TabletopEnv(task, **options)
+    sim = env._sim
+    return TabletopEpisode(env, TabletopJudge(sim), TabletopPrivileged(sim))
 
 
 # ----- gymnasium ---------------------------------------------------------------------------------------------
@@ -334,25 +228,21 @@ def gym_id(task_id: str) -> str:
 
 
 def make_gym_env(task: str | TaskDef, **kwargs: Any) -> Any:
-    """A `gymnasium.Env` over a TabletopEnv of `task` (see `TabletopGymEnv`)."""
+    """A `gymnasium.Env` over a tabletop episode of `task` (see `TabletopGymEnv`)."""
     gym = importlib.import_module("harnesswam.envs.tabletop._gym")
     return gym.TabletopGymEnv(task, **kwargs)
 
 
 def register_gym_envs() -> tuple[str, ...]:
-    """Register ``harnesswam/tabletop-<name>-v0`` for every task of the task registry (if it exists)."""
-    gymnasium = importlib.import_module("gymnasium")
-    try:
-        tasks = importlib.import_module("harnesswam.envs.tabletop.tasks")
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith("harnesswam.envs.tabletop.tasks"):
-            return ()
-        raise
-    registry = tasks.TASKS
-    defs = list(registry.values()) if hasattr(registry, "values") else list(registry)
+    """Register ``harnesswam/tabletop-<name>-v<k>`` for every task of the registry (idempotent); return the ids.
+
+    Importing `harnesswam.envs.tabletop` calls this when gymnasium is installed."""
+    import gymnasium
+
+    from harnesswam.envs.tabletop.tasks import TASKS
+
     ids = []
-    for task in defs:
-        task_id = task if isinstance(task, str) else task.id
+    for task_id in TASKS:
         env_id = gym_id(task_id)
         if env_id not in gymnasium.registry:
             gymnasium.register(

@@ -1,6 +1,8 @@
 """Run a task's reference decomposition through the scripted executor: demonstrations and suite self-checks.
 
-Motor nodes run in dependency order; each becomes one skill: its canonical prompt goes to `executor.reset`,
+The episode's three faces (`env.make_tabletop`) are used as the rule allows: the plan comes from the judge, the
+steps go through the env, and the executor reads simulator truth through the privileged handle. Motor nodes run in
+dependency order (`state.graph.TaskGraph`); each becomes one skill: its canonical prompt goes to `executor.reset`,
 then the env is stepped with `executor.infer(obs)` chunks until the executor reports done/failed, or the
 per-skill step cap or the task budget runs out. Cognitive nodes (`observe`) take no control steps. The skill
 outcome comes from the executor's oracle status, which only demonstrations and tests may read.
@@ -18,7 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
+from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
 from harnesswam.skills.capabilities import CapabilityProfile
+from harnesswam.state.graph import GraphError, TaskGraph
 from harnesswam.types import Observation
 
 DEFAULT_SKILL_STEPS = 400  # control steps one skill may take before it is cut off (outcome "timeout")
@@ -63,14 +68,20 @@ class RolloutResult:
 
 
 def motor_order(plan: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The plan's nodes in dependency order (stable: plan order among ready nodes)."""
-    nodes, done, order = list(plan["nodes"]), set(), []
-    while len(order) < len(nodes):
-        ready = [n for n in nodes if n["id"] not in done and all(d in done for d in n["deps"])]
-        if not ready:
-            raise ValueError("reference plan has a dependency cycle or a missing dependency")
-        order.append(ready[0])
-        done.add(ready[0]["id"])
+    """The plan's nodes in the order `TaskGraph.next_ready` runs them when each succeeds (stable: plan order among
+    ready nodes)."""
+    try:
+        graph = TaskGraph.from_plan(plan)
+    except GraphError as exc:
+        raise ValueError(f"reference plan is not a valid task graph: {exc}") from None
+    by_id = {n["id"]: n for n in plan["nodes"]}
+    order = []
+    while (node := graph.next_ready()) is not None:
+        graph.mark_running(node.id)
+        graph.mark_done(node.id)
+        order.append(by_id[node.id])
+    if len(order) < len(by_id):
+        raise ValueError("reference plan has a dependency cycle or a missing dependency")
     return order
 
 
@@ -80,17 +91,18 @@ def skill_prompt(profile: CapabilityProfile, node: Mapping[str, Any]) -> str:
 
 
 def run_reference(
-    env: Any,
-    executor: Any,
+    episode: TabletopEpisode,
+    executor: ScriptedExecutor,
     profile: CapabilityProfile | None = None,
     *,
     max_skill_steps: int = DEFAULT_SKILL_STEPS,
     retries: int = 0,
 ) -> Iterator[StepRecord | SkillSegment]:
-    """Execute the current episode's reference plan (`env` already reset); yield every step and each finished
-    skill segment in order. Stops early when the task's step budget is spent."""
+    """Execute the current episode's reference plan (`episode.env` already reset); yield every step and each
+    finished skill segment in order. Stops early when the task's step budget is spent."""
     profile = profile or CapabilityProfile.scripted_tabletop()
-    plan, obs = env.reference_plan(), env.observe()
+    env = episode.env
+    plan, obs = episode.judge.reference_plan(), env.observe()
     motor = [n for n in motor_order(plan) if n["kind"] == "motor"]
     queue: list[tuple[dict[str, Any], int]] = [(n, 0) for n in motor]  # (node, attempts so far)
     previous_pick: dict[str, dict[str, Any]] = {}
@@ -121,7 +133,7 @@ def run_reference(
         if outcome != "success" and attempts < retries:
             redo = [(node, attempts + 1)]
             held = node["args"].get("object")
-            if node["op"] == "place" and held in previous_pick and env.symbolic_state().holding != held:
+            if node["op"] == "place" and held in previous_pick and episode.privileged.symbolic_state().holding != held:
                 redo.insert(0, (previous_pick[held], attempts + 1))
             queue[:0] = redo
 
@@ -143,41 +155,40 @@ def run_episode(
     task_id: str,
     seed: int,
     *,
-    failures: Any = None,
+    failures: FailureConfig | None = None,
     render: bool = False,
     image_size: int = 256,
     max_skill_steps: int = DEFAULT_SKILL_STEPS,
     retries: int = 0,
 ) -> RolloutResult:
     """Reset a fresh env on (`task_id`, `seed`), run the reference plan and report stages and segments."""
-    env, executor = make_env_and_executor(task_id, seed, failures=failures, render=render, image_size=image_size)
+    episode, executor = make_reference_episode(task_id, seed, failures=failures, render=render, image_size=image_size)
     try:
         segments = [
             r
-            for r in run_reference(env, executor, max_skill_steps=max_skill_steps, retries=retries)
+            for r in run_reference(episode, executor, max_skill_steps=max_skill_steps, retries=retries)
             if isinstance(r, SkillSegment)
         ]
-        return RolloutResult(task_id, seed, env.instruction, tuple(segments), env.subtask_status(), env.step_index)
+        stages, steps = episode.judge.stage_status(), episode.privileged.step_index
+        return RolloutResult(task_id, seed, episode.env.instruction, tuple(segments), stages, steps)
     finally:
-        env.close()
+        episode.close()
 
 
-def make_env_and_executor(
-    task_id: str, seed: int, *, failures: Any = None, render: bool = False, image_size: int = 256
-) -> tuple[Any, Any]:
-    """A reset `TabletopEnv` and a `ScriptedExecutor` on it (failures off unless a `FailureConfig` is given)."""
-    from harnesswam.envs.tabletop.env import TabletopEnv
-    from harnesswam.wam.scripted import FailureConfig, ScriptedExecutor
-
-    env = TabletopEnv(task_id, image_size=image_size, render=render)
-    env.reset(seed)
+def make_reference_episode(
+    task_id: str, seed: int, *, failures: FailureConfig | None = None, render: bool = False, image_size: int = 256
+) -> tuple[TabletopEpisode, ScriptedExecutor]:
+    """A reset tabletop episode and a `ScriptedExecutor` on its privileged handle (failures off unless a
+    `FailureConfig` is given)."""
+    episode = make_tabletop(task_id, image_size=image_size, render=render)
+    episode.env.reset(seed)
     executor = ScriptedExecutor(
-        env,
+        episode.privileged,
         CapabilityProfile.scripted_tabletop(),
         failures=failures or FailureConfig.off(),
         seed=executor_seed(task_id, seed),
     )
-    return env, executor
+    return episode, executor
 
 
 def executor_seed(task_id: str, seed: int) -> int:

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from envs.tabletop.conftest import SceneTask, standard_scene
-from harnesswam.envs.tabletop.env import TabletopEnv
-from harnesswam.wam.scripted import STALL_STEPS, FailureConfig, ScriptedExecutor, SkillStatus
+from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
+from harnesswam.envs.tabletop.executor import STALL_STEPS, FailureConfig, ScriptedExecutor, SkillStatus
 
 RATE = 0.3
 TRIALS = 80
@@ -22,8 +22,8 @@ TOLERANCE = SIGMAS * math.sqrt(RATE * (1 - RATE) / TRIALS)  # 0.154 at p = 0.3, 
 class Recorder:
     """Runs skills to their end and keeps the actions sent and the joint positions measured after each."""
 
-    def __init__(self, env: TabletopEnv, ex: ScriptedExecutor) -> None:
-        self.env, self.ex = env, ex
+    def __init__(self, ep: TabletopEpisode, ex: ScriptedExecutor) -> None:
+        self.env, self.ex = ep.env, ex
         self.actions: list[np.ndarray] = []
         self.q: list[np.ndarray] = []
 
@@ -41,8 +41,10 @@ class Recorder:
         return self.ex.status
 
 
-def _env() -> TabletopEnv:
-    return TabletopEnv(SceneTask(scene_fn=lambda r: standard_scene(r, "middle_drawer"), stages_fn=tuple), render=False)
+def _episode() -> TabletopEpisode:
+    return make_tabletop(
+        SceneTask(scene_fn=lambda r: standard_scene(r, "middle_drawer"), stages_fn=tuple), render=False
+    )
 
 
 def _only(kind: str) -> FailureConfig:
@@ -86,10 +88,10 @@ SKILLS: dict[str, Callable[[Recorder], SkillStatus]] = {
 @pytest.mark.slow
 @pytest.mark.parametrize("skill", sorted(SKILLS))
 def test_with_failures_off_no_skill_ever_fails(skill: str) -> None:
-    env = _env()
-    rec = Recorder(env, ScriptedExecutor(env, failures=FailureConfig.off(), seed=3))
+    ep = _episode()
+    rec = Recorder(ep, ScriptedExecutor(ep.privileged, failures=FailureConfig.off(), seed=3))
     for trial in range(OFF_TRIALS):
-        env.reset(trial)
+        ep.env.reset(trial)
         status = SKILLS[skill](rec)
         assert status.phase == "done" and status.failure is None and not status.injected, (skill, trial, status)
 
@@ -115,11 +117,11 @@ def _check_physical(kind: str, rec: Recorder, sym) -> None:
     ("kind", "skill"), [("missed_grasp", _pick), ("drop", _place), ("partial_open", _open), ("stall", _open)]
 )
 def test_measured_injected_failure_rate_is_within_three_sigma_and_every_failure_is_physical(kind: str, skill) -> None:
-    env = _env()
-    rec = Recorder(env, ScriptedExecutor(env, failures=_only(kind), seed=11))
+    ep = _episode()
+    rec = Recorder(ep, ScriptedExecutor(ep.privileged, failures=_only(kind), seed=11))
     injected = 0
     for trial in range(TRIALS):
-        env.reset(trial)
+        ep.env.reset(trial)
         status = skill(rec)
         assert status.phase in ("done", "failed"), (trial, status)
         if status.phase == "done":
@@ -127,7 +129,7 @@ def test_measured_injected_failure_rate_is_within_three_sigma_and_every_failure_
             continue
         assert status.injected and status.failure == kind, f"trial {trial}: only {kind} is configured, got {status}"
         injected += 1
-        _check_physical(kind, rec, env.symbolic_state())
+        _check_physical(kind, rec, ep.privileged.symbolic_state())
     rate = injected / TRIALS
     assert abs(rate - RATE) <= TOLERANCE, (
         f"{kind}: {injected}/{TRIALS} = {rate:.3f}, configured {RATE} ± {TOLERANCE:.3f}"
@@ -135,9 +137,11 @@ def test_measured_injected_failure_rate_is_within_three_sigma_and_every_failure_
 
 
 def test_spontaneous_failures_keep_their_label_and_are_not_marked_injected() -> None:
-    env = _env()
-    env.reset(0)
-    rec = Recorder(env, ScriptedExecutor(env, failures=FailureConfig(missed_grasp=0, drop=0, partial_open=0, stall=0)))
+    ep = _episode()
+    ep.env.reset(0)
+    rec = Recorder(
+        ep, ScriptedExecutor(ep.privileged, failures=FailureConfig(missed_grasp=0, drop=0, partial_open=0, stall=0))
+    )
     status = rec.run("pick up the blue cylinder")  # inside the closed middle drawer: the grasp closes on nothing
     assert status.phase == "failed" and status.failure == "precondition" and status.injected is False
     status = rec.run("place the red cube on the plate")  # holding nothing
@@ -145,11 +149,11 @@ def test_spontaneous_failures_keep_their_label_and_are_not_marked_injected() -> 
 
 
 def test_an_injected_failure_is_marked_injected() -> None:
-    env = _env()
-    env.reset(0)
+    ep = _episode()
+    ep.env.reset(0)
     rec = Recorder(
-        env, ScriptedExecutor(env, failures=FailureConfig(missed_grasp=1.0, drop=0, partial_open=0, stall=0))
+        ep, ScriptedExecutor(ep.privileged, failures=FailureConfig(missed_grasp=1.0, drop=0, partial_open=0, stall=0))
     )
     status = rec.run("pick up the red cube")
     assert status == SkillStatus("failed", "missed_grasp", status.steps, injected=True)
-    assert env.symbolic_state().holding is None
+    assert ep.privileged.symbolic_state().holding is None

@@ -1,7 +1,9 @@
 """The scripted skill executor: an ORACLE controller standing in for a learned WAM in the tabletop suite.
 
-It is not a learned policy. It reads privileged simulator state (object, handle and button positions; what the
-gripper holds) to script its motions, and it obeys the limits a learned WAM has behind the same `WAM` protocol:
+It is not a learned policy. It is constructed with the episode's `TabletopPrivileged` handle (from
+`envs.tabletop.env.make_tabletop`) and reads privileged simulator state through it (object, handle and button
+positions; what the gripper holds; the last command) to script its motions. It obeys the limits a learned WAM has
+behind the same `wam.base.WAM` protocol:
 
 - it understands only the canonical prompts of its capability profile, parsed with
   `CapabilityProfile.parse_prompt` over the scene's entity ids (plus "table"); any other prompt gets phase
@@ -14,7 +16,7 @@ gripper holds) to script its motions, and it obeys the limits a learned WAM has 
   the object, a drop opens the gripper mid-transit, a partial opening stops the pull at 40 %, a stall stops the
   arm part-way for `STALL_STEPS` steps.
 
-Control: damped-least-squares IK on the *commanded* joint vector (see `wam._ik`) along straight tool-centre
+Control: damped-least-squares IK on the *commanded* joint vector (see `executor._ik`) along straight tool-centre
 segments, pointing straight down. `infer` returns `DEFAULT_HORIZON` (10) actions = 0.5 s per chunk.
 `status` is an oracle too: for demonstrations and tests only; the runtime must not read it.
 """
@@ -28,12 +30,14 @@ from typing import Any
 import numpy as np
 
 from harnesswam.envs.tabletop import scene as S
-from harnesswam.envs.tabletop.env import CONTROL_DT, JOINT_HI, JOINT_LO, MAX_GRIPPER_DELTA, MAX_JOINT_DELTA
-from harnesswam.envs.tabletop.spec import DRAWERS, SymbolicState
+from harnesswam.envs.tabletop.core import CONTROL_DT, JOINT_HI, JOINT_LO, MAX_GRIPPER_DELTA, MAX_JOINT_DELTA
+from harnesswam.envs.tabletop.env import TabletopPrivileged
+from harnesswam.envs.tabletop.executor import _skills as K
+from harnesswam.envs.tabletop.executor._ik import ArmIK
+from harnesswam.envs.tabletop.spec import DRAWERS, SceneSpec, SymbolicState
 from harnesswam.skills.capabilities import CapabilityProfile
+from harnesswam.skills.ontology import EntityType, Trait, has_trait, relation_for
 from harnesswam.types import ActionChunk, Observation
-from harnesswam.wam import _skills as K
-from harnesswam.wam._ik import ArmIK
 
 DEFAULT_HORIZON = 10  # actions per chunk (0.5 s at 20 Hz)
 STALL_STEPS = 20  # an injected stall holds the arm still this long before the skill reports failure
@@ -91,37 +95,40 @@ class SkillStatus:
     injected: bool = False  # True when the failure was injected by FailureConfig; False for spontaneous ones
 
 
+@dataclass(frozen=True)
 class _EnvWorld:
-    """The privileged view of the env the skill scripts read."""
+    """What the skill scripts read at the start of a segment: the commanded tool position then, and simulator
+    truth through the privileged handle."""
 
-    def __init__(self, env: Any, executor: ScriptedExecutor) -> None:
-        self._env, self._ex = env, executor
+    privileged: TabletopPrivileged
+    tcp_pos: np.ndarray  # commanded tool-centre position when the segment starts
 
     def tcp(self) -> np.ndarray:
-        return self._ex._tcp_cmd()
+        return self.tcp_pos.copy()
 
     def symbolic(self) -> SymbolicState:
-        return self._env.symbolic_state()
+        return self.privileged.symbolic_state()
 
     def body_pos(self, name: str) -> np.ndarray:
-        model, data = self._env.physics
+        model, data = self.privileged.physics
         return data.xpos[model.body(name).id].copy()
 
     def geom_pos(self, name: str) -> np.ndarray:
-        model, data = self._env.physics
+        model, data = self.privileged.physics
         return data.geom_xpos[model.geom(name).id].copy()
 
     @property
-    def scene(self) -> Any:
-        return self._env.instance.scene
+    def scene(self) -> SceneSpec:
+        return self.privileged.instance.scene
 
 
 class ScriptedExecutor:
-    """Oracle scripted skills behind the WAM protocol (see the module docstring)."""
+    """Oracle scripted skills behind the WAM protocol, reading simulator truth through the episode's privileged
+    handle (see the module docstring)."""
 
     def __init__(
         self,
-        env: Any,
+        privileged: TabletopPrivileged,
         profile: CapabilityProfile | None = None,
         failures: FailureConfig | None = None,
         seed: int = 0,
@@ -129,12 +136,16 @@ class ScriptedExecutor:
     ) -> None:
         if horizon <= 0:
             raise ValueError(f"horizon must be positive, got {horizon}")
-        self._env = env
+        if not isinstance(privileged, TabletopPrivileged):
+            raise TypeError(
+                f"ScriptedExecutor needs the episode's TabletopPrivileged handle (make_tabletop(...).privileged), "
+                f"got {type(privileged).__name__}"
+            )
+        self._priv = privileged
         self._profile = profile or CapabilityProfile.scripted_tabletop()
         self._failures = failures if failures is not None else FailureConfig()
         self._rng = np.random.default_rng(seed)
         self._horizon = horizon
-        self._world = _EnvWorld(env, self)
         self._ik: ArmIK | None = None
         self._ik_model: Any = None
         self._phase, self._failure, self._steps, self._was_injected = "idle", None, 0, False
@@ -161,13 +172,13 @@ class ScriptedExecutor:
         self._steps, self._failure, self._script, self._seg_i, self._was_injected = 0, None, [], 0, False
         self._seg_k, self._seg_n, self._end_step, self._stall_left, self._stall_at = 0, 0, None, None, None
         self._sync()
-        ids = (*self._env.instance.scene.entity_ids(), "table")
+        ids = (*self._priv.instance.scene.entity_ids(), "table")
         parsed = self._profile.parse_prompt(prompt, ids)
         if parsed is None:
             self._phase = "unknown_prompt"
             return
         self._op, self._args = parsed
-        self._sym0 = self._env.symbolic_state()
+        self._sym0 = self._priv.symbolic_state()
         precondition = self._precondition(self._op, self._args, self._sym0)
         self._injected = self._failures.draw(self._op, self._rng)
         script = self._build(self._op, self._args)
@@ -197,14 +208,11 @@ class ScriptedExecutor:
 
     # ----- script execution ----------------------------------------------------------------------------------
     def _sync(self) -> None:
-        model, _ = self._env.physics
+        model, _ = self._priv.physics
         if self._ik is None or self._ik_model is not model:
             self._ik, self._ik_model = ArmIK(model), model
-        cmd = self._env.last_command
+        cmd = self._priv.last_command
         self._q, self._u = cmd[:-1].copy(), float(cmd[-1])
-
-    def _tcp_cmd(self) -> np.ndarray:
-        return self._ik.forward(self._q)[0]
 
     def _hold(self) -> np.ndarray:
         return np.concatenate([self._q, [self._u]])
@@ -249,11 +257,13 @@ class ScriptedExecutor:
         seg = self._script[self._seg_i]
         match seg.kind:
             case K.SegKind.MOVE:
-                self._p0, self._p1 = self._tcp_cmd(), seg.target(self._world)
+                self._p0 = self._ik.forward(self._q)[0]
+                self._p1 = seg.target(_EnvWorld(self._priv, self._p0))
                 dist = float(np.linalg.norm(self._p1 - self._p0))
                 self._seg_n = max(seg.steps, math.ceil(dist / (seg.speed * CONTROL_DT)))
             case K.SegKind.JOINTS:
-                self._p0, self._p1 = self._q.copy(), seg.target(self._world)
+                self._p0 = self._q.copy()
+                self._p1 = seg.target(_EnvWorld(self._priv, self._ik.forward(self._q)[0]))
                 span = float(np.max(np.abs(self._p1 - self._p0)))
                 self._seg_n = max(seg.steps, math.ceil(span / (0.6 * MAX_JOINT_DELTA)))
             case K.SegKind.HOLD:
@@ -261,15 +271,15 @@ class ScriptedExecutor:
 
     def _mark_end(self) -> None:
         """The last action has been emitted; the outcome is read once the env has executed it."""
-        self._end_step = self._env.step_index + (self._steps - self._chunk_start)
+        self._end_step = self._priv.step_index + (self._steps - self._chunk_start)
 
     def _finish_if_due(self) -> None:
-        if self._phase != "running" or self._end_step is None or self._env.step_index < self._end_step:
+        if self._phase != "running" or self._end_step is None or self._priv.step_index < self._end_step:
             return
         if self._injected == "stall":  # the script never finished
             self._phase, self._failure, self._was_injected = "failed", "stall", True
             return
-        if self._succeeded(self._op, self._args, self._env.symbolic_state()):
+        if self._succeeded(self._op, self._args, self._priv.symbolic_state()):
             self._phase, self._failure = "done", None
             return
         self._phase, self._was_injected = "failed", self._injected is not None
@@ -278,24 +288,23 @@ class ScriptedExecutor:
 
     # ----- skills --------------------------------------------------------------------------------------------
     def _build(self, op: str, args: dict[str, str]) -> list[K.Seg] | None:
-        kinds = {o.id: "object" for o in self._env.instance.scene.objects}
-        kinds |= {c.id: c.kind for c in self._env.instance.scene.containers} | dict.fromkeys(DRAWERS, "drawer")
-        kinds |= {"button": "button", "table": "table"}
+        kinds = self._priv.instance.scene.entity_types()
+        receptacle = has_trait(kinds.get(args.get("target", ""), EntityType.OBJECT), Trait.RECEPTACLE)
         inj = self._injected
         match op:
             case "go_home":
                 return K.go_home()
-            case "pick" if kinds.get(args["object"]) == "object":
+            case "pick" if kinds.get(args["object"]) is EntityType.OBJECT:
                 return K.pick(args["object"], missed=inj == "missed_grasp")
-            case "place" if kinds.get(args["object"]) == "object" and kinds.get(args["target"]) in _RECEPTACLES:
+            case "place" if kinds.get(args["object"]) is EntityType.OBJECT and receptacle:
                 drop = float(self._rng.uniform(0.15, 0.35)) if inj == "drop" else None
                 return K.place(args["object"], args["target"], drop=drop)
-            case "open" if kinds.get(args["target"]) == "drawer":
+            case "open" if kinds.get(args["target"]) is EntityType.DRAWER:
                 frac = K.PARTIAL_OPEN_FRACTION if inj == "partial_open" else K.FULL_OPEN_FRACTION
                 return K.open_drawer(args["target"], frac)
-            case "close" if kinds.get(args["target"]) == "drawer":
+            case "close" if kinds.get(args["target"]) is EntityType.DRAWER:
                 return K.close_drawer(args["target"])
-            case "press" if kinds.get(args["target"]) == "button":
+            case "press" if kinds.get(args["target"]) is EntityType.BUTTON:
                 return K.press()
         return None
 
@@ -306,18 +315,23 @@ class ScriptedExecutor:
                 return sym.holding is None and not (where in DRAWERS and not sym.is_open(where))
             case "place":
                 target = args["target"]
-                relation_ok = args["relation"] == ("on" if target in ("table", "plate") else "in")
+                relation_ok = self._relation_ok(args)
                 return sym.holding == args["object"] and relation_ok and (target not in DRAWERS or sym.is_open(target))
             case "open" | "close":
                 return sym.holding is None
         return True
+
+    def _relation_ok(self, args: dict[str, str]) -> bool:
+        """The prompt's spatial word is the one the ontology gives the target's type."""
+        kind = self._priv.instance.scene.entity_types().get(args["target"])
+        return kind is not None and args["relation"] == relation_for(kind)
 
     def _succeeded(self, op: str, args: dict[str, str], sym: SymbolicState) -> bool:
         match op:
             case "pick":
                 return sym.holding == args["object"]
             case "place":
-                relation_ok = args["relation"] == ("on" if args["target"] in ("table", "plate") else "in")
+                relation_ok = self._relation_ok(args)
                 return relation_ok and sym.holding is None and sym.location[args["object"]] == args["target"]
             case "open":
                 return sym.is_open(args["target"])
@@ -326,12 +340,11 @@ class ScriptedExecutor:
             case "press":
                 return sym.button_presses > self._sym0.button_presses
             case "go_home":
-                q = self._env.embodiment_state().q
+                q = self._priv.embodiment_state().q
                 return max(abs(a - b) for a, b in zip(q, S.HOME_Q, strict=True)) < HOME_TOLERANCE
         return False
 
 
-_RECEPTACLES = ("plate", "bowl", "bin", "drawer", "table")
 _EFFECT_TAGS = ("grip", "pull", "press", "home")  # segments that change the world (a stall comes before them)
 _DEFAULT_FAILURE = {"pick": "missed_grasp", "place": "drop", "open": "partial_open", "close": "stall",
                     "press": "stall", "go_home": "stall"}  # fmt: skip
