@@ -117,14 +117,41 @@ def test_arguments_of_the_wrong_type_fail_without_motion() -> None:
     assert np.allclose(ex.infer(ep.env.observe()).actions, ep.privileged.last_command)
 
 
-def test_same_seed_same_failures_and_actions() -> None:
-    def actions(seed: int) -> np.ndarray:
-        ep = _episode(seed=0)
-        ex = ScriptedExecutor(ep.privileged, failures=FailureConfig(missed_grasp=0.5), seed=seed)
-        ex.reset("pick up the red cube")
-        return np.concatenate([ex.infer(ep.env.observe()).actions for _ in range(1)])
+HIGH_FAILURES = FailureConfig(missed_grasp=0.5, drop=0.5, partial_open=0.5, stall=0.4)
+SKILL_SEQUENCE = (
+    "pick up the red cube",
+    "place the red cube in the bowl",
+    "open the top drawer",
+    "go to the home pose",
+)
 
-    assert np.array_equal(actions(4), actions(4))
+
+def _failure_run(executor_seed: int) -> tuple[tuple[tuple[str, str | None, bool], ...], np.ndarray]:
+    """Every skill of SKILL_SEQUENCE run to its end in one episode (scene seed 0) with high failure rates: the
+    (phase, failure, injected) of each and every action sent."""
+    ep = _episode(seed=0)
+    ex = ScriptedExecutor(ep.privileged, failures=HIGH_FAILURES, seed=executor_seed)
+    outcomes, actions = [], []
+    for prompt in SKILL_SEQUENCE:
+        ex.reset(prompt)
+        obs = ep.env.observe()
+        for _ in range(40):
+            if ex.status.phase != "running":
+                break
+            for a in ex.infer(obs).actions:
+                actions.append(a)
+                obs = ep.env.step(a)
+        outcomes.append((ex.status.phase, ex.status.failure, ex.status.injected))
+    return tuple(outcomes), np.stack(actions)
+
+
+def test_the_executor_seed_alone_decides_the_failures_and_actions_of_whole_skills() -> None:
+    runs = {seed: (_failure_run(seed), _failure_run(seed)) for seed in (0, 1, 2)}
+    for seed, ((out_a, act_a), (out_b, act_b)) in runs.items():
+        assert out_a == out_b and np.array_equal(act_a, act_b), f"seed {seed}: two runs differ"
+        assert any(injected for _, _, injected in out_a), f"seed {seed}: the high rates injected nothing"
+    sequences = {seed: out for seed, ((out, _), _) in runs.items()}
+    assert len(set(sequences.values())) == len(sequences), f"seeds draw the same failures: {sequences}"
 
 
 def test_the_executor_is_built_with_the_privileged_handle_not_the_runtimes_env() -> None:
