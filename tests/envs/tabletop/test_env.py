@@ -18,6 +18,7 @@ from harnesswam.envs.tabletop.env import (
     JOINT_LO,
     MAX_GRIPPER_DELTA,
     MAX_JOINT_DELTA,
+    MAX_TRACKING_ERROR,
     TabletopEnv,
     gym_id,
     make_gym_env,
@@ -78,6 +79,22 @@ def test_every_action_is_clipped_to_limits_and_rate_before_the_simulator() -> No
         assert np.allclose(data.ctrl[7:], u * S.FINGER_TRAVEL)
         prev_q, prev_u = q, u
     assert not any(int(w.number) for w in data.warning)
+
+
+def test_joint_targets_stay_within_the_tracking_bound_of_the_measured_joints_when_the_arm_is_blocked() -> None:
+    ep = make_tabletop(SceneTask(), render=False)
+    obs = ep.env.reset(seed=0)
+    far = np.array(S.HOME_Q) + np.array(
+        [0.0, 1.2, 0.0, 0.0, 0.0, 0.0, 0.0]
+    )  # the shoulder drives the arm into the table
+    gaps = []
+    for _ in range(80):
+        measured = obs.q.copy()
+        obs = ep.env.step(np.append(far, 0.0))
+        gaps.append(float(np.max(np.abs(ep.privileged.last_command[:7] - measured))))
+    assert max(gaps) <= MAX_TRACKING_ERROR + 1e-12, f"|q_cmd - q_measured| reached {max(gaps):.3f} rad"
+    assert max(gaps) > MAX_TRACKING_ERROR - 1e-6, "the table never held the arm back: the bound was not exercised"
+    assert np.max(np.abs(obs.q - far)) > 0.3, "the arm is blocked short of its target"
 
 
 @pytest.mark.parametrize("bad", [np.zeros(7), np.full(8, np.nan), np.array([0, 0, 0, 0, 0, 0, np.inf, 0.5])])
