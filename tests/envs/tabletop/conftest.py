@@ -1,4 +1,5 @@
-"""A test-only TaskDef that builds scenes from SceneSpec directly (the task registry is tested elsewhere)."""
+"""A test-only TaskDef that builds scenes from SceneSpec directly (the task registry is tested elsewhere), with the
+suite's real stage classes."""
 
 from __future__ import annotations
 
@@ -16,46 +17,24 @@ from harnesswam.envs.tabletop.spec import (
     ObjectSpec,
     SceneSpec,
     Stage,
-    SymbolicState,
     TaskInstance,
 )
+from harnesswam.envs.tabletop.tasks.stages import At, Hold, Presses, Reach
 
 
-@dataclass
-class LocationStage:
-    """Latched: satisfied from the first step `obj` is at `where`."""
-
-    obj: str
-    where: str
-    name: str = "reached"
-    value: bool = False
-
-    def update(self, state: SymbolicState) -> bool:
-        self.value = self.value or state.location[self.obj] == self.where
-        return self.value
+def reached(obj: str, where: str, name: str = "reached") -> Stage:
+    """Latched: satisfied from the first step `obj` rests at `where` (not held)."""
+    return Reach(name, At(obj, where), history=False)
 
 
-@dataclass
-class AtNowStage:
-    """End-judged: satisfied while `obj` is at `where`."""
-
-    obj: str
-    where: str
-    name: str = "at now"
-
-    def update(self, state: SymbolicState) -> bool:
-        return state.location[self.obj] == self.where
+def at_now(obj: str, where: str, name: str = "at now") -> Stage:
+    """End-judged: satisfied while `obj` rests at `where`."""
+    return Hold(name, At(obj, where), history=False)
 
 
-@dataclass
-class PressStage:
-    """Satisfied once the button has been pressed `n` times."""
-
-    n: int
-    name: str = "presses"
-
-    def update(self, state: SymbolicState) -> bool:
-        return state.button_presses >= self.n
+def presses(n: int, name: str = "presses") -> Stage:
+    """End-judged: the button has been pressed exactly `n` times."""
+    return Hold(name, Presses(n), history=True)
 
 
 def _jitter(rng: np.random.Generator, xy: tuple[float, float]) -> tuple[float, float]:
@@ -88,7 +67,7 @@ class SceneTask:
     """A TaskDef over a scene function; stages are rebuilt per instance (they keep history)."""
 
     scene_fn: Callable[[np.random.Generator], SceneSpec] = standard_scene
-    stages_fn: Callable[[], tuple[Stage, ...]] = lambda: (LocationStage("red_cube", "plate"), PressStage(1))
+    stages_fn: Callable[[], tuple[Stage, ...]] = lambda: (reached("red_cube", "plate"), presses(1))
     id: str = "tabletop/test-scene-v0"
     family: str = "transfer"
     step_budget: int = 400

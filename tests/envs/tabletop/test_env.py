@@ -13,6 +13,7 @@ from gymnasium.utils.env_checker import check_env
 
 from harnesswam.envs.base import Env, EpisodeJudge
 from harnesswam.envs.tabletop import scene as S
+from harnesswam.envs.tabletop import tasks
 from harnesswam.envs.tabletop.env import (
     JOINT_HI,
     JOINT_LO,
@@ -28,7 +29,7 @@ from harnesswam.envs.tabletop.env import (
 from harnesswam.errors import UserError
 from harnesswam.types import EmbodimentState
 
-from .conftest import AtNowStage, LocationStage, SceneTask
+from .conftest import SceneTask, at_now, reached
 
 
 def _rollout(env: TabletopEnv, seed: int, steps: int = 15) -> list:
@@ -139,9 +140,9 @@ def test_drive_to_stops_at_max_steps() -> None:
 def test_stage_values_are_updated_every_step_and_reported_as_the_stages_judge() -> None:
     task = SceneTask(
         stages_fn=lambda: (
-            LocationStage("green_cube", "bin"),
-            LocationStage("red_cube", "plate"),
-            AtNowStage("green_cube", "bin"),
+            reached("green_cube", "bin"),
+            reached("red_cube", "plate"),
+            at_now("green_cube", "bin"),
         )
     )
     ep = make_tabletop(task, render=False)
@@ -178,7 +179,7 @@ def test_gymnasium_wrapper_passes_the_env_checker_and_keeps_the_stages_out_of_in
 
 
 def test_gymnasium_stage_info_flag_puts_the_judges_stages_in_info() -> None:
-    task = SceneTask(stages_fn=lambda: (LocationStage("green_cube", "bin"), LocationStage("red_cube", "plate")))
+    task = SceneTask(stages_fn=lambda: (reached("green_cube", "bin"), reached("red_cube", "plate")))
     env = make_gym_env(task, image_size=32, render=False, stage_info=True)
     env.reset(seed=0)
     _, reward, terminated, _, info = env.step(env.action_space.sample())
@@ -189,7 +190,6 @@ def test_gymnasium_stage_info_flag_puts_the_judges_stages_in_info() -> None:
 
 
 def test_gymnasium_ids_are_registered_for_every_task() -> None:
-    tasks = pytest.importorskip("harnesswam.envs.tabletop.tasks")
     ids = register_gym_envs()
     assert set(ids) == {gym_id(t) for t in tasks.TASKS}
     assert all(i.startswith("harnesswam/tabletop-") for i in ids)
@@ -223,7 +223,7 @@ def _same(x, y) -> bool:
     )
 
 
-@pytest.mark.parametrize("task_id", sorted(pytest.importorskip("harnesswam.envs.tabletop.tasks").TASKS))
+@pytest.mark.parametrize("task_id", sorted(tasks.TASKS))
 def test_every_task_renders_identically_from_the_same_seed_and_differently_from_another(task_id: str) -> None:
     a, b, c = _task_rollout(task_id, 5), _task_rollout(task_id, 5), _task_rollout(task_id, 6)
     assert a[0].agent_rgb.any() and a[0].wrist_rgb.any(), "rendered frames, not blanks"

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-
 import numpy as np
 import pytest
 
@@ -17,6 +15,7 @@ from harnesswam.envs.tabletop.spec import (
     ObjectSpec,
     SceneSpec,
 )
+from harnesswam.envs.tabletop.tasks import TASKS
 
 from .conftest import SceneTask, standard_scene
 
@@ -43,14 +42,6 @@ def _variants() -> dict[str, SceneSpec]:
         button=True,
     )
     return out
-
-
-def _registered_task_ids() -> list[str]:
-    try:
-        tasks = importlib.import_module("harnesswam.envs.tabletop.tasks")
-    except ModuleNotFoundError:
-        return []
-    return sorted(tasks.TASKS)
 
 
 SCENES = _variants()
@@ -82,7 +73,7 @@ def _one_second_of_random_actions(ep: TabletopEpisode, rng: np.random.Generator)
 
 
 @pytest.mark.parametrize("seed", TASK_SEEDS)
-@pytest.mark.parametrize("task_id", _registered_task_ids())
+@pytest.mark.parametrize("task_id", sorted(TASKS))
 def test_every_task_steps_one_second_without_warnings_on_several_seeds(task_id: str, seed: int) -> None:
     ep = make_tabletop(task_id, render=False)
     ep.env.reset(seed)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.tabletop.conftest import LocationStage, PressStage, SceneTask, run_skill, standard_scene
+from envs.tabletop.conftest import SceneTask, presses, reached, run_skill, standard_scene
 from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
 from harnesswam.envs.tabletop.executor import DEFAULT_HORIZON, FailureConfig, ScriptedExecutor, SkillStatus
 from harnesswam.types import ActionChunk
@@ -62,7 +62,7 @@ def test_open_fetch_and_close_a_drawer_with_failures_off(seed: int, drawer: str)
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_each_press_counts_once(seed: int) -> None:
-    ep = _episode(seed=seed, stages=lambda: (PressStage(2),))
+    ep = _episode(seed=seed, stages=lambda: (presses(2),))
     ex = ScriptedExecutor(ep.privileged, failures=FailureConfig.off(), seed=seed)
     assert run_skill(ep.env, ex, "press the button").phase == "done"
     assert ep.privileged.symbolic_state().button_presses == 1 and ep.judge.stage_status() == (False,)
@@ -72,7 +72,7 @@ def test_each_press_counts_once(seed: int) -> None:
 
 @pytest.mark.parametrize("prompt", ["put the red cube somewhere nice", "pick up the red ball", "open the fridge", ""])
 def test_out_of_vocabulary_prompt_holds_still_and_makes_no_progress(prompt: str) -> None:
-    ep = _episode(stages=lambda: (LocationStage("red_cube", "plate"),))
+    ep = _episode(stages=lambda: (reached("red_cube", "plate"),))
     ex = ScriptedExecutor(ep.privileged, failures=FailureConfig.off())
     before = ep.privileged.symbolic_state()
     q_before = np.array(ep.env.embodiment_state().q)
