@@ -1,4 +1,5 @@
-"""Typed records that cross package boundaries: observations, actions, embodiment state, events, decisions.
+"""Typed records that cross package boundaries: observations, actions, embodiment state, events, decisions,
+the exceptions that end an episode and its exit record.
 
 Arrays are numpy; everything else is plain Python so that the pure core can use these without a simulator.
 Conventions shared by every Env and WAM:
@@ -14,16 +15,17 @@ from __future__ import annotations
 
 import enum
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-from harnesswam.errors import UserError
+from harnesswam.errors import HarnessError, UserError
 
 if TYPE_CHECKING:  # arrays are numpy, but importing this module must not load it (the pure core uses it)
     import numpy as np
+
+    from harnesswam.state.belief import ReportedFact
 
 
 @dataclass(frozen=True)
@@ -123,130 +125,194 @@ class ExitStatus(enum.StrEnum):
     ERROR = "error"
 
 
-FACT_STATUSES = ("observed", "inferred", "unknown")  # epistemic status eta of a scene fact
-_FACT_KEYS = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")
-_DECISION_KEYS = ("format", "outcome", "decision", "belief_delta", "binding_delta", "revise", "reason")
 DECISION_FORMAT = "harnesswam.decision/v1"
+EPISODE_FORMAT = "harnesswam.episode/v1"
 
 
 @dataclass(frozen=True)
 class Decision:
     """What the Task Manager returns at an event: outcome nu_k, decision d_k, belief and binding deltas, rho_k.
 
-    `belief_delta` holds fact objects ``{subject, predicate, object, value, status, confidence, evidence}``
-    (status in observed / inferred / unknown, confidence in [0, 1], evidence a list of keyframe ids);
-    `binding_delta` maps variable names to entity ids (None unbinds). JSON: ``harnesswam.decision/v1``.
+    The typed record the loop passes around. A reasoner's JSON reply (``harnesswam.decision/v1``) becomes one
+    through `harnesswam.manager.schema.parse_decision`, which owns the validation; here only the field types are
+    checked. `belief_delta` holds `ReportedFact`s (applicable by construction); `binding_delta` maps variable
+    names to entity ids (None unbinds).
     """
 
     outcome: Outcome
     decision: DecisionKind
-    belief_delta: tuple[Mapping[str, Any], ...] = ()
+    belief_delta: tuple[ReportedFact, ...] = ()
     binding_delta: Mapping[str, str | None] = field(default_factory=dict)
     revise: bool = False  # rho_k: whether the unexecuted suffix must be revised
     reason: str = ""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "outcome", Outcome(self.outcome))
-        object.__setattr__(self, "decision", DecisionKind(self.decision))
-        facts = tuple(MappingProxyType(_check_fact(f, f"belief_delta[{i}]")) for i, f in enumerate(self.belief_delta))
+        from harnesswam.state.belief import ReportedFact  # the belief owns the fact rules; imported on use
+
+        object.__setattr__(self, "outcome", _enum(Outcome, self.outcome, "outcome"))
+        object.__setattr__(self, "decision", _enum(DecisionKind, self.decision, "decision"))
+        facts = tuple(self.belief_delta)
+        if not all(isinstance(f, ReportedFact) for f in facts):
+            raise UserError(f"decision: belief_delta must hold ReportedFacts, got {facts!r}")
         object.__setattr__(self, "belief_delta", facts)
-        object.__setattr__(self, "binding_delta", MappingProxyType(_check_bindings(self.binding_delta)))
-        if not isinstance(self.revise, bool):
-            raise UserError(f"decision: revise must be true or false, got {self.revise!r}")
-        if not isinstance(self.reason, str) or len(self.reason) > 10_000:
-            raise UserError("decision: reason must be a string of at most 10000 characters")
+        bindings = dict(self.binding_delta)
+        if not all(isinstance(k, str) and (v is None or isinstance(v, str)) for k, v in bindings.items()):
+            raise UserError(f"decision: binding_delta must map variable names to entity ids or None, got {bindings}")
+        object.__setattr__(self, "binding_delta", MappingProxyType(bindings))
+        if not isinstance(self.revise, bool) or not isinstance(self.reason, str):
+            raise UserError(f"decision: revise must be a bool and reason a str, got {self.revise!r}, {self.reason!r}")
 
     def to_json(self) -> dict[str, Any]:
         return {
             "format": DECISION_FORMAT,
             "outcome": self.outcome.value,
             "decision": self.decision.value,
-            "belief_delta": [{**f, "evidence": list(f["evidence"])} for f in self.belief_delta],
+            "belief_delta": [f.to_json() for f in self.belief_delta],
             "binding_delta": dict(self.binding_delta),
             "revise": self.revise,
             "reason": self.reason,
         }
 
+
+@dataclass(frozen=True)
+class GoalVerdict:
+    """Whether the instruction's goal holds, as the Task Manager judges it from the views and its belief."""
+
+    satisfied: bool
+    reason: str = ""
+    evidence: tuple[str, ...] = ()  # keyframe ids the verdict rests on
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.satisfied, bool) or not isinstance(self.reason, str):
+            raise UserError(f"verdict: satisfied must be a bool and reason a str, got {self.satisfied!r}")
+        object.__setattr__(self, "evidence", tuple(self.evidence))
+        if not all(isinstance(e, str) and e for e in self.evidence):
+            raise UserError(f"verdict: evidence must be keyframe ids, got {self.evidence!r}")
+
+
+def _enum(kind: type[enum.StrEnum], value: Any, where: str) -> Any:
+    try:
+        return kind(value)
+    except ValueError:
+        raise UserError(f"{where} must be one of {[k.value for k in kind]}, got {value!r}") from None
+
+
+# -- how an episode ends ------------------------------------------------------------------------------------------
+
+
+class EpisodeEnd(HarnessError):
+    """Raised to end an episode; each subclass is one cause and maps to one `ExitStatus`."""
+
+    status: ExitStatus = ExitStatus.ERROR
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class Terminated(EpisodeEnd):
+    """The Task Manager decided terminate, or no feasible plan could be found."""
+
+    status = ExitStatus.FAILURE
+
+
+class BudgetExhausted(EpisodeEnd):
+    """The task budget (control steps) is spent."""
+
+    status = ExitStatus.BUDGET
+
+
+class EpisodeError(EpisodeEnd):
+    """A component raised unexpectedly; the reason names it (the original exception is the __cause__)."""
+
+    status = ExitStatus.ERROR
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """The one exit record of an episode (``harnesswam.episode/v1``); SR_sub is derived from the stages."""
+
+    task: str  # task id, e.g. "tabletop/occlusion-drawer-v0"
+    seed: int
+    method: str  # e.g. "harnesswam", "wam+whole-task"
+    ablation: str  # "" for the full method, else the ablation's name
+    status: ExitStatus
+    reason: str  # why it ended, in words
+    stages: Mapping[str, bool]  # stage name -> reached, in the task's stage order
+    steps: int  # control steps executed
+    wall_time: float  # seconds
+    manager_calls: int  # Task Manager calls (decide, plan, verify_goal)
+    recoveries: int
+    replans: int
+    trace: str | None = None  # path of the episode trace, if one was written
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "status", _enum(ExitStatus, self.status, "episode: status"))
+        stages = dict(self.stages)
+        if not all(isinstance(k, str) and k and isinstance(v, bool) for k, v in stages.items()):
+            raise UserError(f"episode: stages must map stage names to booleans, got {stages}")
+        object.__setattr__(self, "stages", MappingProxyType(stages))
+        for name in ("seed", "steps", "manager_calls", "recoveries", "replans"):
+            value = getattr(self, name)
+            if type(value) is not int or (value < 0 and name != "seed"):
+                raise UserError(
+                    f"episode: {name} must be a {'' if name == 'seed' else 'non-negative '}int, got {value!r}"
+                )
+        wall = self.wall_time
+        if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not math.isfinite(wall) or wall < 0:
+            raise UserError(f"episode: wall_time must be a finite number of seconds >= 0, got {wall!r}")
+        object.__setattr__(self, "wall_time", float(wall))
+        for name in ("task", "method", "ablation", "reason"):
+            if not isinstance(getattr(self, name), str):
+                raise UserError(f"episode: {name} must be a string, got {getattr(self, name)!r}")
+        if self.trace is not None and not isinstance(self.trace, str):
+            raise UserError(f"episode: trace must be a path string or null, got {self.trace!r}")
+
+    @property
+    def sr_sub(self) -> float:
+        """SR_sub: the fraction of stages reached (0 for a task without stages)."""
+        return sum(self.stages.values()) / len(self.stages) if self.stages else 0.0
+
+    @property
+    def success(self) -> bool:
+        return self.status is ExitStatus.SUCCESS
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": EPISODE_FORMAT,
+            **{k: getattr(self, k) for k in _EPISODE_KEYS},
+            "status": self.status.value,
+            "stages": dict(self.stages),
+            "sr_sub": self.sr_sub,
+        }
+
     @classmethod
-    def from_json(cls, data: Any) -> Decision:
-        """Validate a decision object; errors are UserErrors naming the key."""
-        if not isinstance(data, Mapping):
-            raise UserError(f"decision: expected a JSON object, got {type(data).__name__}")
-        unknown = sorted(set(data) - set(_DECISION_KEYS))
-        if unknown:
-            raise UserError(f"decision: unknown key(s) {unknown}")
-        if data.get("format", DECISION_FORMAT) != DECISION_FORMAT:
-            raise UserError(f"decision: format must be {DECISION_FORMAT!r}, got {data.get('format')!r}")
-        for key in ("outcome", "decision"):
-            if key not in data:
-                raise UserError(f"decision: missing required key {key!r}")
-        try:
-            outcome, kind = Outcome(data["outcome"]), DecisionKind(data["decision"])
-        except (ValueError, TypeError):
-            raise UserError(
-                f"decision: outcome must be one of {[o.value for o in Outcome]} and decision one of "
-                f"{[d.value for d in DecisionKind]}, got {data['outcome']!r}, {data['decision']!r}"
-            ) from None
-        facts = data.get("belief_delta", [])
-        if not isinstance(facts, list):
-            raise UserError("decision: belief_delta must be a list of facts")
-        return cls(
-            outcome,
-            kind,
-            tuple(facts),
-            data.get("binding_delta", {}),
-            data.get("revise", False),
-            data.get("reason", ""),
-        )
+    def from_json(cls, data: Any) -> EpisodeResult:
+        """Read a record written by `to_json`; unknown or missing keys, or a stale sr_sub, raise UserError."""
+        keys = ("format", *_EPISODE_KEYS, "sr_sub")
+        if not isinstance(data, Mapping) or set(data) != set(keys):
+            got = sorted(data) if isinstance(data, Mapping) else type(data).__name__
+            raise UserError(f"episode: expected an object with keys {sorted(keys)}, got {got}")
+        if data["format"] != EPISODE_FORMAT:
+            raise UserError(f"episode: format must be {EPISODE_FORMAT!r}, got {data['format']!r}")
+        result = cls(**{k: data[k] for k in _EPISODE_KEYS})
+        if data["sr_sub"] != result.sr_sub:
+            raise UserError(f"episode: sr_sub {data['sr_sub']!r} disagrees with its stages ({result.sr_sub})")
+        return result
 
 
-def _check_fact(fact: Any, where: str) -> dict[str, Any]:
-    if not isinstance(fact, Mapping):
-        raise UserError(f"decision: {where} must be an object, got {type(fact).__name__}")
-    unknown = sorted(set(fact) - set(_FACT_KEYS))
-    if unknown:
-        raise UserError(f"decision: {where}: unknown key(s) {unknown}")
-    out = {
-        "subject": fact.get("subject"),
-        "predicate": fact.get("predicate"),
-        "object": fact.get("object"),
-        "value": fact.get("value", True),
-        "status": fact.get("status"),
-        "confidence": fact.get("confidence", 1.0),
-        "evidence": fact.get("evidence", []),
-    }
-    for key in ("subject", "predicate"):
-        if not isinstance(out[key], str) or not out[key] or len(out[key]) > 200:
-            raise UserError(f"decision: {where}.{key} must be a non-empty string, got {out[key]!r}")
-    if out["object"] is not None and (not isinstance(out["object"], str) or len(out["object"]) > 200):
-        raise UserError(f"decision: {where}.object must be a string or null, got {out['object']!r}")
-    value = out["value"]
-    if value is not None and not isinstance(value, (bool, int, float, str)):
-        raise UserError(f"decision: {where}.value must be a bool, number, string or null, got {value!r}")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise UserError(f"decision: {where}.value must be finite, got {value!r}")
-    if out["status"] not in FACT_STATUSES:
-        raise UserError(f"decision: {where}.status must be one of {list(FACT_STATUSES)}, got {out['status']!r}")
-    c = out["confidence"]
-    if isinstance(c, bool) or not isinstance(c, (int, float)) or not math.isfinite(c) or not 0.0 <= c <= 1.0:
-        raise UserError(f"decision: {where}.confidence must be a number in [0, 1], got {c!r}")
-    ev = out["evidence"]
-    if not isinstance(ev, (list, tuple)) or not all(isinstance(e, str) and e and len(e) <= 200 for e in ev):
-        raise UserError(f"decision: {where}.evidence must be a list of evidence ids, got {ev!r}")
-    out["confidence"], out["evidence"] = float(c), tuple(ev)
-    return out
-
-
-def _check_bindings(value: Any) -> dict[str, str | None]:
-    if not isinstance(value, Mapping):
-        raise UserError(f"decision: binding_delta must be an object, got {type(value).__name__}")
-    for var, ent in value.items():
-        if not isinstance(var, str) or not _VAR.fullmatch(var):
-            raise UserError(f"decision: binding_delta key {var!r} is not a variable name")
-        if ent is not None and (not isinstance(ent, str) or not _ENTITY.fullmatch(ent)):
-            raise UserError(f"decision: binding_delta.{var} must be an entity id or null, got {ent!r}")
-    return dict(value)
-
-
-_VAR = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
-_ENTITY = re.compile(r"[a-z][a-z0-9_]{0,63}")
+_EPISODE_KEYS = (
+    "task",
+    "seed",
+    "method",
+    "ablation",
+    "status",
+    "reason",
+    "stages",
+    "steps",
+    "wall_time",
+    "manager_calls",
+    "recoveries",
+    "replans",
+    "trace",
+)

@@ -17,10 +17,10 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator
 
+from harnesswam.schemas import json_schema
 from harnesswam.skills.compiler import compile_plan, reproject
 from harnesswam.skills.results import CompiledPlan, Infeasible
 from harnesswam.skills.scene import SceneState
-from harnesswam.skills.schema import json_schema
 
 from .conftest import EXAMPLES
 from .plangen import Case, State, check_order, final_state, topological_orders, valid_cases

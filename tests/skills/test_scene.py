@@ -92,6 +92,6 @@ def test_load_reports_bad_files(tmp_path: Any) -> None:
 def test_to_json_validates_against_the_published_schema(scene: SceneState) -> None:
     from jsonschema import Draft202012Validator
 
-    from harnesswam.skills.schema import json_schema
+    from harnesswam.schemas import json_schema
 
     Draft202012Validator(json_schema("scene")).validate(scene.to_json())

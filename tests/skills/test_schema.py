@@ -1,9 +1,8 @@
-"""The published JSON Schemas: in sync with docs/schemas/, and in agreement with the validators."""
+"""The plan formats' JSON Schemas agree with their validators; errors are described in words."""
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -11,32 +10,13 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator
 
-from harnesswam.cli import main
-from harnesswam.errors import UserError
+from harnesswam.schemas import json_schema
 from harnesswam.skills.compiler import compile_plan
 from harnesswam.skills.scene import SceneState
-from harnesswam.skills.schema import MODELS, json_schema
-from harnesswam.types import Decision
+from harnesswam.skills.schema import MODELS
 
 from .conftest import EXAMPLES
 from .test_properties import json_like, raw_plans
-
-DOCS = Path(__file__).resolve().parents[2] / "docs" / "schemas"
-REGENERATE = "for n in plan scene compiled decision; do harnesswam schema $n > docs/schemas/$n.json; done"
-
-
-@pytest.mark.parametrize("name", sorted(MODELS))
-def test_docs_schemas_match_the_cli(name: str, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["schema", name]) == 0
-    printed = json.loads(capsys.readouterr().out)
-    Draft202012Validator.check_schema(printed)
-    stored = json.loads((DOCS / f"{name}.json").read_text())
-    assert printed == stored, f"docs/schemas/{name}.json is stale; regenerate with: {REGENERATE}"
-
-
-def test_unknown_schema_name() -> None:
-    with pytest.raises(UserError, match="unknown schema 'graph'"):
-        json_schema("graph")
 
 
 def test_examples_validate() -> None:
@@ -134,52 +114,6 @@ def test_lone_surrogates_are_invalid_structure() -> None:
     result = compile_plan(doc, scene)
     assert not result.executable and result.invalid_input and result.violations[0].node == "n1"
     json.dumps(result.to_json())  # the verdict itself is printable as ASCII JSON
-
-
-DECISION = Draft202012Validator(json_schema("decision"))
-FACT = st.fixed_dictionaries(
-    {
-        "subject": st.sampled_from(["red_cube", ""]),
-        "predicate": st.sampled_from(["in", "open"]),
-        "status": st.sampled_from(["observed", "inferred", "unknown", "seen"]),
-    },
-    optional={
-        "object": st.one_of(st.none(), st.just("top_drawer"), st.just(3)),
-        "value": st.one_of(st.booleans(), st.integers(-5, 5), st.just("x"), st.none(), st.just([1])),
-        "confidence": st.one_of(st.floats(-0.5, 1.5), st.just(1), st.just(True)),
-        "evidence": st.one_of(st.lists(st.sampled_from(["k1", "k2", ""]), max_size=2), st.just("k1")),
-        "extra": st.just(1),
-    },
-)
-DECISIONS = st.fixed_dictionaries(
-    {
-        "outcome": st.sampled_from(["success", "failure", "uncertain", "maybe"]),
-        "decision": st.sampled_from(["continue", "advance", "observe", "replan", "recover", "terminate", "jump"]),
-    },
-    optional={
-        "belief_delta": st.lists(FACT, max_size=2),
-        "binding_delta": st.dictionaries(
-            st.sampled_from(["d", "x", "9bad"]), st.one_of(st.none(), st.sampled_from(["top_drawer", "Bad Id"]))
-        ),
-        "revise": st.one_of(st.booleans(), st.just(1)),
-        "reason": st.text(max_size=5),
-        "format": st.sampled_from(["harnesswam.decision/v1", "v0"]),
-    },
-)
-
-
-@settings(max_examples=200, deadline=None)
-@given(doc=DECISIONS)
-def test_decision_schema_and_validator_agree(doc: dict[str, Any]) -> None:
-    try:
-        decision = Decision.from_json(doc)
-        accepted = True
-    except UserError:
-        accepted = False
-    assert accepted == DECISION.is_valid(doc), doc
-    if accepted:
-        assert Decision.from_json(decision.to_json()) == decision
-        assert DECISION.is_valid(decision.to_json())
 
 
 @pytest.mark.parametrize(

@@ -11,15 +11,15 @@ from hypothesis import strategies as st
 from harnesswam.errors import UserError
 from harnesswam.skills.scene import SceneState
 from harnesswam.state.belief import (
+    Admission,
     BeliefDelta,
     BeliefError,
     EpistemicStatus,
     FactKey,
-    Outcome,
+    ReportedFact,
     SceneBelief,
     SceneFact,
 )
-from harnesswam.types import Decision
 
 OBS, INF, UNK = EpistemicStatus.OBSERVED, EpistemicStatus.INFERRED, EpistemicStatus.UNKNOWN
 
@@ -49,7 +49,7 @@ def test_occlusion_keeps_last_observed_facts():
     b.update(obs("top_drawer", "open", None, True, 10, "k10"))
     b.update(obs("red_cube", "in", "top_drawer", True, 10, "k10"))
     b.update(obs("top_drawer", "open", None, False, 30, "k30"))  # the drawer is closed: the cube is out of view
-    assert b.mark_unobservable("red_cube", 30, ["k30"]) is Outcome.ACCEPTED
+    assert b.mark_unobservable("red_cube", 30, ["k30"]) is Admission.ACCEPTED
     fact = b.get("red_cube", "in", "top_drawer")
     assert fact.value is True and fact.status is OBS and fact.step == 10
     assert b.explain(("red_cube", "in", "top_drawer")) == ("k10",)
@@ -69,7 +69,7 @@ def test_a_delta_with_unseen_entities_changes_only_their_visibility():
             facts=(obs("button", "presses", None, 1, 20),), unseen=("red_cube", "plate"), step=20, evidence=("k20",)
         )
     )
-    assert outcomes == (Outcome.ACCEPTED,)
+    assert outcomes == (Admission.ACCEPTED,)
     assert {f.key: f for f in b.facts() if f.predicate != "visible" and f.subject != "button"} == {
         k: f for k, f in before.items() if f.subject != "button"
     }
@@ -81,7 +81,7 @@ def test_unknown_never_erases_a_known_value_but_invalidate_does():
     b = drawer_scene()
     b.update(obs("top_drawer", "open", None, True, 10))
     unknown = SceneFact("top_drawer", "open", None, None, UNK, 0.0, (), 20)
-    assert b.update(unknown) is Outcome.REJECTED_UNKNOWN
+    assert b.update(unknown) is Admission.REJECTED_UNKNOWN
     assert b.value("top_drawer", "open") is True
     assert b.rejected(("top_drawer", "open", None))[-1].fact == unknown
     b.invalidate(("top_drawer", "open", None), 25, ["k25"])
@@ -96,8 +96,8 @@ def test_unknown_never_erases_a_known_value_but_invalidate_does():
 
 def test_a_direct_observation_supersedes_an_inference():
     b = drawer_scene()
-    assert b.update(inf("red_cube", "in", "top_drawer", True, 12, "k5")) is Outcome.ACCEPTED
-    assert b.update(obs("red_cube", "in", "top_drawer", False, 12, "k12")) is Outcome.ACCEPTED
+    assert b.update(inf("red_cube", "in", "top_drawer", True, 12, "k5")) is Admission.ACCEPTED
+    assert b.update(obs("red_cube", "in", "top_drawer", False, 12, "k12")) is Admission.ACCEPTED
     fact = b.get("red_cube", "in", "top_drawer")
     assert fact.status is OBS and fact.value is False and b.explain(fact.key) == ("k12",)
     assert b.history(fact.key) == (inf("red_cube", "in", "top_drawer", True, 12, "k5"),)
@@ -106,11 +106,11 @@ def test_a_direct_observation_supersedes_an_inference():
 @pytest.mark.parametrize(
     ("inferred_step", "value", "outcome"),
     [
-        (10, False, Outcome.REJECTED_WEAKER),  # same step as the observation, contradicting it
-        (10, True, Outcome.REJECTED_WEAKER),  # same step, agreeing: nothing new
-        (50, True, Outcome.REJECTED_WEAKER),  # newer but agreeing: the observation stays the support
-        (5, False, Outcome.REJECTED_STALE),  # older
-        (50, False, Outcome.ACCEPTED),  # newer and different: e.g. inferred closed after a close skill
+        (10, False, Admission.REJECTED_WEAKER),  # same step as the observation, contradicting it
+        (10, True, Admission.REJECTED_WEAKER),  # same step, agreeing: nothing new
+        (50, True, Admission.REJECTED_WEAKER),  # newer but agreeing: the observation stays the support
+        (5, False, Admission.REJECTED_STALE),  # older
+        (50, False, Admission.ACCEPTED),  # newer and different: e.g. inferred closed after a close skill
     ],
 )
 def test_an_inference_overrides_an_observation_only_from_a_newer_step(inferred_step, value, outcome):
@@ -118,7 +118,7 @@ def test_an_inference_overrides_an_observation_only_from_a_newer_step(inferred_s
     b.update(obs("top_drawer", "open", None, True, 10, "k10"))
     assert b.update(inf("top_drawer", "open", None, value, inferred_step, "k-close")) is outcome
     current = b.get("top_drawer", "open")
-    if outcome is Outcome.ACCEPTED:
+    if outcome is Admission.ACCEPTED:
         assert current.status is INF and current.value is value
         assert b.history(current.key)[-1].status is OBS
     else:
@@ -134,15 +134,15 @@ def test_contradictory_observations_keep_the_newer_and_record_the_older():
     first = obs("top_drawer", "open", None, True, 10, "k10")
     second = obs("top_drawer", "open", None, False, 20, "k20")
     b.update(first)
-    assert b.update(second) is Outcome.ACCEPTED
+    assert b.update(second) is Admission.ACCEPTED
     assert b.get("top_drawer", "open") == second
     assert b.history(second.key) == (first,)
     late = obs("top_drawer", "open", None, True, 15, "k15")  # arrives late, is older than the current one
-    assert b.update(late) is Outcome.REJECTED_STALE
+    assert b.update(late) is Admission.REJECTED_STALE
     assert b.get("top_drawer", "open") == second
     assert b.rejected(second.key) == (b.rejected()[-1],) and b.rejected()[-1].fact == late
     same_step = obs("top_drawer", "open", None, True, 20, "k20b")  # same step: the later report wins
-    assert b.update(same_step) is Outcome.ACCEPTED
+    assert b.update(same_step) is Admission.ACCEPTED
     assert b.history(second.key) == (first, second)
 
 
@@ -194,7 +194,7 @@ def test_exclusivity_never_overrides_an_observation_of_the_same_step():
     b.update(obs("red_cube", "in", "top_drawer", True, 10))
     b.update(obs("red_cube", "on", "plate", True, 10))  # a contradictory report within one observation
     assert b.value("red_cube", "in", "top_drawer") is True
-    assert b.rejected(("red_cube", "in", "top_drawer"))[-1].outcome is Outcome.REJECTED_WEAKER
+    assert b.rejected(("red_cube", "in", "top_drawer"))[-1].outcome is Admission.REJECTED_WEAKER
 
 
 # -- scene JSON ----------------------------------------------------------------------------------------------------
@@ -364,7 +364,7 @@ def test_random_updates_round_trip_and_keep_invariants(facts):
         before = b.get(*fact.key)
         outcome = b.update(fact)
         after = b.get(*fact.key)
-        if outcome is not Outcome.ACCEPTED:
+        if outcome is not Admission.ACCEPTED:
             assert after == before  # a rejected fact never changes its key
         if before is not None and before.status is OBS and fact.status is not OBS:
             assert after.status is not UNK  # nothing but an observation or invalidate erases an observation
@@ -381,30 +381,59 @@ def test_random_updates_round_trip_and_keep_invariants(facts):
 
 
 def test_reported_facts_from_a_decision():
-    decision = Decision.from_json(
-        {
-            "outcome": "success",
-            "decision": "advance",
-            "reason": "cube seen",
-            "belief_delta": [
-                {
-                    "subject": "red_cube",
-                    "predicate": "in",
-                    "object": "top_drawer",
-                    "status": "observed",
-                    "evidence": ["k7"],
-                },
-                {"subject": "top_drawer", "predicate": "open", "value": False, "status": "inferred", "confidence": 0.7},
-                {"subject": "blue_cube", "predicate": "in", "object": "bowl", "status": "unknown"},
-            ],
-        }
-    )
+    reports = [
+        {"subject": "red_cube", "predicate": "in", "object": "top_drawer", "status": "observed", "evidence": ["k7"]},
+        {"subject": "top_drawer", "predicate": "open", "value": False, "status": "inferred", "confidence": 0.7},
+        {"subject": "blue_cube", "predicate": "in", "object": "bowl", "status": "unknown"},
+    ]
     b = drawer_scene()
-    delta = BeliefDelta.from_reports(decision.belief_delta, step=70, unseen=["plate"], evidence=["k7"])
-    assert b.apply(delta) == (Outcome.ACCEPTED,) * 3
+    delta = BeliefDelta.from_reports(
+        [ReportedFact.from_json(r) for r in reports], step=70, unseen=["plate"], evidence=["k7"]
+    )
+    assert delta == BeliefDelta.from_reports(reports, step=70, unseen=["plate"], evidence=["k7"])  # JSON or typed
+    assert b.apply(delta) == (Admission.ACCEPTED,) * 3
     assert b.get("red_cube", "in", "top_drawer") == obs("red_cube", "in", "top_drawer", True, 70, "k7", c=1.0)
     assert b.get("top_drawer", "open").confidence == 0.7 and b.get("top_drawer", "open").step == 70
     assert b.get("blue_cube", "in", "bowl").status is UNK and b.value("blue_cube", "in", "bowl") is None
     assert b.value("plate", "visible") is False
     with pytest.raises(BeliefError, match="needs subject, predicate, status"):
         SceneFact.from_report({"subject": "a", "predicate": "open"}, 3)
+
+
+@pytest.mark.parametrize(
+    ("report", "field", "match"),
+    [
+        ({"subject": "Red Cube", "predicate": "visible", "status": "inferred"}, "subject", "lowercase snake-case"),
+        ({"subject": "top_drawer", "predicate": "open", "value": 1, "status": "inferred"}, "value", "bool or null"),
+        ({"subject": "cube", "predicate": "in", "object": "cube", "status": "inferred"}, "object", "itself"),
+        ({"subject": "cube", "predicate": "on", "status": "inferred"}, "object", "needs an object"),
+        ({"subject": "cube", "predicate": "in", "object": "bin", "value": True, "status": "unknown"}, "value", "null"),
+        ({"subject": "cube", "predicate": "holding", "status": "observed"}, "evidence", "at least one evidence"),
+        ({"subject": "button", "predicate": "presses", "value": -1, "status": "inferred"}, "value", "presses must be"),
+        ({"subject": "cube", "predicate": "type", "status": "inferred"}, "value", "str or null"),  # true by default
+        ({"subject": "cube", "predicate": "color", "status": "maybe"}, "status", "status must be one of"),
+        ({"subject": "cube", "predicate": "color", "confidence": 2, "status": "inferred"}, "confidence", r"\[0, 1\]"),
+    ],
+)
+def test_reported_fact_rules_name_the_field(report, field, match):
+    with pytest.raises(BeliefError, match=match) as err:
+        ReportedFact.from_json(report)
+    assert err.value.field == field
+
+
+def test_reported_fact_json_numbers_and_defaults():
+    presses = ReportedFact.from_json({"subject": "button", "predicate": "presses", "value": 2.0, "status": "inferred"})
+    assert presses.value == 2 and type(presses.value) is int  # a JSON number without a fraction is an integer
+    assert presses.status is INF and presses.to_json() == {
+        "subject": "button",
+        "predicate": "presses",
+        "object": None,
+        "value": 2,
+        "status": "inferred",
+        "confidence": 1.0,
+        "evidence": [],
+    }
+    assert ReportedFact.from_json(presses.to_json()) == presses
+    assert presses.at(9) == SceneFact("button", "presses", None, 2, INF, 1.0, (), 9)
+    with pytest.raises(BeliefError, match="value must be int or null"):
+        ReportedFact.from_json({"subject": "button", "predicate": "presses", "value": 2.5, "status": "inferred"})

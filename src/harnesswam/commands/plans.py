@@ -49,7 +49,7 @@ def compile_command(
 
 def schema_command(name: Annotated[str, typer.Argument(help="plan | scene | compiled | decision")]) -> None:
     """Print one JSON Schema."""
-    from harnesswam.skills.schema import json_schema
+    from harnesswam.schemas import json_schema
 
     print(json.dumps(json_schema(name), indent=2))
 

@@ -1,8 +1,7 @@
-"""Pydantic models of the interchange formats: the one source of truth for validation and the JSON Schemas.
+"""Pydantic models of the plan, scene and compiled formats: the one source of truth for their validation.
 
-`json_schema(name)` gives the draft 2020-12 schema of ``plan``, ``scene``, ``compiled`` or ``decision``
-(`harnesswam schema <name>` prints it; docs/schemas/ holds copies that a test keeps in sync). `validate_plan`
-and `validate_scene` check a JSON-like value and return the model or the first error with its JSON path.
+`MODELS`/`FORMATS` name them for `harnesswam.schemas`, which publishes every JSON Schema (the reasoner's formats
+come from `harnesswam.manager.schema`). `first_error` turns a validation error into one line with its JSON path.
 """
 
 from __future__ import annotations
@@ -16,13 +15,10 @@ from pydantic import BaseModel, ConfigDict, Field, RootModel, StringConstraints,
 
 from harnesswam.skills.ontology import EntityType
 from harnesswam.skills.results import COMPILED_FORMAT, RepairKind, ViolationCode
-from harnesswam.types import DecisionKind, Outcome
 
 PLAN_FORMAT = "harnesswam.plan/v1"
 SCENE_FORMAT = "harnesswam.scene/v1"
-DECISION_FORMAT = "harnesswam.decision/v1"
 MAX_NODES = 100_000
-SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
 # Patterns end in (?!\n)$ so that Python's `$` (which also matches before a final newline) and ECMA's agree.
 NodeId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.:/\-]*(?!\n)$", max_length=128)]
@@ -172,65 +168,10 @@ class CompiledModel(RootModel[Annotated[ExecutableModel | InfeasibleModel, Field
     """A compiled plan (harnesswam.compiled/v1): executable, or infeasible with violations."""
 
 
-class FactModel(_Strict):
-    """One scene fact f = (s, p, o, v, eta, c, E) of a belief delta."""
-
-    subject: Annotated[str, StringConstraints(min_length=1, max_length=200)]
-    predicate: Annotated[str, StringConstraints(min_length=1, max_length=200)]
-    object: Annotated[str, StringConstraints(max_length=200)] | None = None
-    value: bool | int | float | Annotated[str, StringConstraints(max_length=10_000)] | None = True
-    status: L["observed", "inferred", "unknown"]
-    confidence: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False, strict=False)] = 1.0
-    evidence: list[Annotated[str, StringConstraints(min_length=1, max_length=200)]] = []
-
-
-class DecisionModel(_Strict):
-    """What the Task Manager returns at an event (harnesswam.decision/v1)."""
-
-    format: L["harnesswam.decision/v1"] = DECISION_FORMAT
-    outcome: L[tuple(o.value for o in Outcome)]  # type: ignore[valid-type]
-    decision: L[tuple(d.value for d in DecisionKind)]  # type: ignore[valid-type]
-    belief_delta: list[FactModel] = []
-    binding_delta: dict[VarName, EntityId | None] = {}
-    revise: bool = False
-    reason: Text = ""
-
-
-MODELS: dict[str, type[BaseModel]] = {
-    "plan": PlanModel,
-    "scene": SceneModel,
-    "compiled": CompiledModel,
-    "decision": DecisionModel,
-}
-_IDS: Mapping[str, str] = MappingProxyType(
-    {"plan": PLAN_FORMAT, "scene": SCENE_FORMAT, "compiled": COMPILED_FORMAT, "decision": DECISION_FORMAT}
+MODELS: Mapping[str, type[BaseModel]] = MappingProxyType(
+    {"plan": PlanModel, "scene": SceneModel, "compiled": CompiledModel}
 )
-
-
-def json_schema(name: str) -> dict[str, Any]:
-    """The JSON Schema (draft 2020-12) of one format: plan, scene, compiled or decision."""
-    if name not in MODELS:
-        from harnesswam.errors import UserError
-
-        raise UserError(f"unknown schema {name!r}; choose one of {sorted(MODELS)}")
-    schema = _tighten(MODELS[name].model_json_schema(mode="validation"))
-    return {"$schema": SCHEMA_DIALECT, "$id": f"https://harnesswam.dev/schemas/{_IDS[name]}.json", **schema}
-
-
-def _tighten(node: Any) -> Any:
-    """Key-pattern maps as pydantic validates them: the pattern constrains every key (propertyNames)."""
-    if isinstance(node, list):
-        return [_tighten(x) for x in node]
-    if not isinstance(node, dict):
-        return node
-    out = {k: _tighten(v) for k, v in node.items()}
-    patterns = out.get("patternProperties")
-    if isinstance(patterns, dict) and len(patterns) == 1:
-        ((pattern, value),) = patterns.items()
-        del out["patternProperties"]
-        out["propertyNames"] = {**out.get("propertyNames", {}), "pattern": pattern}
-        out["additionalProperties"] = value
-    return out
+FORMATS: Mapping[str, str] = MappingProxyType({"plan": PLAN_FORMAT, "scene": SCENE_FORMAT, "compiled": COMPILED_FORMAT})
 
 
 def first_error(exc: ValidationError) -> str:

@@ -1,7 +1,7 @@
 """The scene belief B_k: evidence-grounded facts f = (s, p, o, v, eta, c, E) (paper eq. scene_fact).
 
 Facts are keyed by (subject, predicate, object). `SceneBelief.update` decides whether a submitted fact becomes
-current by these rules, in order (`Outcome` names each result):
+current by these rules, in order (`Admission` names each result):
 
 1. No current fact for the key: accepted.
 2. An `unknown` fact never erases a known value: it is accepted only over another unknown fact
@@ -54,11 +54,18 @@ KNOWN_PREDICATES: Mapping[str, tuple[type, bool]] = {
     "in": (bool, True),
     "on": (bool, True),
 }
-_ID = re.compile(r"[a-z][a-z0-9_]{0,63}")  # entity ids and predicates: lowercase snake case
+MINIMUM: Mapping[str, int] = {"presses": 0}  # least value of the numeric known predicates
+ID_PATTERN = r"[a-z][a-z0-9_]{0,63}"  # entity ids and predicates: lowercase snake case
+_ID = re.compile(ID_PATTERN)
+REPORT_KEYS = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")  # a ReportedFact
 
 
 class BeliefError(UserError):
-    """A malformed fact, delta or belief file."""
+    """A malformed fact, delta or belief file; `field` names the fact field at fault, when there is one."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 class EpistemicStatus(enum.StrEnum):
@@ -69,7 +76,11 @@ class EpistemicStatus(enum.StrEnum):
     UNKNOWN = "unknown"  # unresolved; the value is null
 
 
-class Outcome(enum.StrEnum):
+STATUSES = tuple(s.value for s in EpistemicStatus)
+NEEDS_EVIDENCE = frozenset({EpistemicStatus.OBSERVED})  # statuses whose facts must cite an evidence id
+
+
+class Admission(enum.StrEnum):
     """What `SceneBelief.update` did with a submitted fact."""
 
     ACCEPTED = "accepted"  # it is now the current fact for its key
@@ -106,42 +117,49 @@ class SceneFact:
     def __post_init__(self) -> None:
         for name in ("subject", "predicate"):
             if not isinstance(getattr(self, name), str) or not _ID.fullmatch(getattr(self, name)):
-                raise BeliefError(f"fact {name} must be a lowercase snake-case id, got {getattr(self, name)!r}")
+                raise BeliefError(f"fact {name} must be a lowercase snake-case id, got {getattr(self, name)!r}", name)
         where = f"fact {FactKey(self.subject, self.predicate, self.object if isinstance(self.object, str) else None)}"
         if self.object is not None and (not isinstance(self.object, str) or not _ID.fullmatch(self.object)):
-            raise BeliefError(f"{where}: object must be a lowercase snake-case id or null, got {self.object!r}")
+            raise BeliefError(
+                f"{where}: object must be a lowercase snake-case id or null, got {self.object!r}", "object"
+            )
         try:
             object.__setattr__(self, "status", EpistemicStatus(self.status))
         except ValueError:
-            raise BeliefError(f"{where}: status must be one of {[s.value for s in EpistemicStatus]}") from None
+            raise BeliefError(f"{where}: status must be one of {list(STATUSES)}", "status") from None
         finite = type(self.value) is not float or math.isfinite(self.value)
         if self.value is not None and (type(self.value) not in (bool, int, float, str) or not finite):
-            raise BeliefError(f"{where}: value must be a bool, int, finite float, string or null, got {self.value!r}")
+            raise BeliefError(f"{where}: value must be a bool, int, finite float, string or null", "value")
         if self.predicate in KNOWN_PREDICATES:
             want, binary = KNOWN_PREDICATES[self.predicate]
             if binary != (self.object is not None):
-                raise BeliefError(f"{where}: {self.predicate!r} {'needs an' if binary else 'takes no'} object")
+                raise BeliefError(
+                    f"{where}: {self.predicate!r} {'needs an' if binary else 'takes no'} object", "object"
+                )
             if binary and self.object == self.subject:
-                raise BeliefError(f"{where}: an entity cannot be {self.predicate} itself")
+                raise BeliefError(f"{where}: an entity cannot be {self.predicate} itself", "object")
+            if want is int and type(self.value) is float and self.value.is_integer():
+                object.__setattr__(self, "value", int(self.value))  # a JSON number without a fraction is an int
             if self.value is not None and type(self.value) is not want:
-                raise BeliefError(f"{where}: value must be {want.__name__} or null, got {self.value!r}")
-            if self.predicate == "presses" and self.value is not None and self.value < 0:
-                raise BeliefError(f"{where}: presses must be >= 0, got {self.value!r}")
+                raise BeliefError(f"{where}: value must be {want.__name__} or null, got {self.value!r}", "value")
+            least = MINIMUM.get(self.predicate)
+            if least is not None and self.value is not None and self.value < least:
+                raise BeliefError(f"{where}: {self.predicate} must be >= {least}, got {self.value!r}", "value")
         if (self.value is None) != (self.status is EpistemicStatus.UNKNOWN):
-            raise BeliefError(f"{where}: the value is null exactly when the status is unknown ({self.status})")
+            raise BeliefError(f"{where}: the value is null exactly when the status is unknown ({self.status})", "value")
         conf = self.confidence
         if isinstance(conf, bool) or not isinstance(conf, (int, float)) or not 0.0 <= conf <= 1.0:
-            raise BeliefError(f"{where}: confidence must be a number in [0, 1], got {conf!r}")
+            raise BeliefError(f"{where}: confidence must be a number in [0, 1], got {conf!r}", "confidence")
         object.__setattr__(self, "confidence", float(conf))
         if isinstance(self.evidence, str) or not isinstance(self.evidence, (list, tuple)):
-            raise BeliefError(f"{where}: evidence must be a list of evidence ids, got {self.evidence!r}")
+            raise BeliefError(f"{where}: evidence must be a list of evidence ids, got {self.evidence!r}", "evidence")
         if not all(isinstance(e, str) and e for e in self.evidence):
-            raise BeliefError(f"{where}: evidence ids must be non-empty strings, got {self.evidence!r}")
+            raise BeliefError(f"{where}: evidence ids must be non-empty strings, got {self.evidence!r}", "evidence")
         object.__setattr__(self, "evidence", tuple(dict.fromkeys(self.evidence)))
-        if self.status is EpistemicStatus.OBSERVED and not self.evidence:
-            raise BeliefError(f"{where}: an observed fact must cite at least one evidence id")
+        if self.status in NEEDS_EVIDENCE and not self.evidence:
+            raise BeliefError(f"{where}: an observed fact must cite at least one evidence id", "evidence")
         if type(self.step) is not int or self.step < 0:
-            raise BeliefError(f"{where}: step must be a non-negative integer, got {self.step!r}")
+            raise BeliefError(f"{where}: step must be a non-negative integer, got {self.step!r}", "step")
 
     @property
     def key(self) -> FactKey:
@@ -168,29 +186,59 @@ class SceneFact:
         return cls(**{k: data[k] for k in keys})
 
     @classmethod
-    def from_report(cls, data: Any, step: int) -> SceneFact:
-        """A fact from a reasoner's report (a `Decision.belief_delta` item: no step; value defaults to true,
-        confidence to 1, evidence to none, object to null); an unknown fact's value is dropped (it is null)."""
+    def from_report(cls, data: ReportedFact | Mapping[str, Any], step: int) -> SceneFact:
+        """A fact from a reasoner's report (a `ReportedFact`, or its JSON object) stamped with `step`."""
+        return (data if isinstance(data, ReportedFact) else ReportedFact.from_json(data)).at(step)
+
+
+@dataclass(frozen=True)
+class ReportedFact:
+    """A fact as a reasoner reports it (one item of a decision's belief delta): a `SceneFact` without its step.
+
+    Built only if it is applicable: the same rules as `SceneFact` hold (checked by building one), so applying it
+    to a belief at any step never raises. In JSON ``object`` defaults to null, ``confidence`` to 1, ``evidence``
+    to none, and ``value`` to true, or to null when the status is unknown (a value given with status unknown is
+    an error, not dropped).
+    """
+
+    subject: str
+    predicate: str
+    object: str | None
+    value: Value
+    status: EpistemicStatus
+    confidence: float = 1.0
+    evidence: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        fact = self.at(0)
+        for name in ("value", "status", "confidence", "evidence"):  # normalized as SceneFact stores them
+            object.__setattr__(self, name, getattr(fact, name))
+
+    def at(self, step: int) -> SceneFact:
+        """The scene fact this report asserts at control step `step`."""
+        fields = (self.subject, self.predicate, self.object, self.value, self.status, self.confidence)
+        return SceneFact(*fields, self.evidence, step)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object of this report (every key present)."""
+        data = self.at(0).to_json()
+        del data["step"]
+        return data
+
+    @classmethod
+    def from_json(cls, data: Any) -> ReportedFact:
+        """Read a reported fact object: subject, predicate and status required; see the class doc for defaults."""
         if not isinstance(data, Mapping):
             raise BeliefError(f"a reported fact must be an object, got {type(data).__name__}")
-        keys = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")
-        unknown = [k for k in data if k not in keys]
+        unknown = [k for k in data if k not in REPORT_KEYS]
         if unknown or "subject" not in data or "predicate" not in data or "status" not in data:
             raise BeliefError(f"reported fact {dict(data)!r}: needs subject, predicate, status; unknown keys {unknown}")
         status = data["status"]
-        value = None if status == EpistemicStatus.UNKNOWN.value else data.get("value", True)
+        value = data.get("value", None if status == EpistemicStatus.UNKNOWN.value else True)
         evidence = data.get("evidence", ())
-        evidence = tuple(evidence) if isinstance(evidence, (list, tuple)) else evidence
-        return cls(
-            data["subject"],
-            data["predicate"],
-            data.get("object"),
-            value,
-            status,
-            data.get("confidence", 1.0),
-            evidence,
-            step,
-        )
+        evidence = tuple(evidence) if isinstance(evidence, list) else evidence
+        confidence = data.get("confidence", 1.0)
+        return cls(data["subject"], data["predicate"], data.get("object"), value, status, confidence, evidence)
 
 
 @dataclass(frozen=True)
@@ -198,7 +246,7 @@ class Rejection:
     """A submitted fact that did not become current, and why."""
 
     fact: SceneFact
-    outcome: Outcome
+    outcome: Admission
 
 
 @dataclass(frozen=True)
@@ -251,17 +299,17 @@ class SceneBelief:
 
     # -- updates ------------------------------------------------------------------------------------------------
 
-    def update(self, fact: SceneFact) -> Outcome:
+    def update(self, fact: SceneFact) -> Admission:
         """Submit one fact; the module docstring gives the precedence rules."""
         if not isinstance(fact, SceneFact):
             raise BeliefError(f"expected a SceneFact, got {fact!r}")
         outcome = self._admit(fact)
-        if outcome is Outcome.ACCEPTED and fact.value is True:
+        if outcome is Admission.ACCEPTED and fact.value is True:
             for excluded in self._excluded_by(fact):
                 self._admit(excluded)
         return outcome
 
-    def apply(self, delta: BeliefDelta) -> tuple[Outcome, ...]:
+    def apply(self, delta: BeliefDelta) -> tuple[Admission, ...]:
         """Apply one observation's delta: visibility of unseen entities first, then each fact in order."""
         for entity in delta.unseen:
             self.mark_unobservable(entity, delta.step, delta.evidence, delta.confidence)
@@ -269,7 +317,7 @@ class SceneBelief:
 
     def mark_unobservable(
         self, entity: str, step: int, evidence: Iterable[str] = (), confidence: float = 1.0
-    ) -> Outcome:
+    ) -> Admission:
         """Record that `entity` is not visible at `step`; every other fact about it stays as it was."""
         evidence = tuple(evidence)
         status = EpistemicStatus.OBSERVED if evidence else EpistemicStatus.INFERRED
@@ -283,10 +331,10 @@ class SceneBelief:
             raise BeliefError(f"cannot invalidate {key} at step {step}: its current fact is from step {cur.step}")
         self._replace(SceneFact(*key, None, EpistemicStatus.UNKNOWN, 0.0, tuple(evidence), step))
 
-    def _admit(self, fact: SceneFact) -> Outcome:
+    def _admit(self, fact: SceneFact) -> Admission:
         cur = self._facts.get(fact.key)
         outcome = _decide(fact, cur)
-        if outcome is not Outcome.ACCEPTED:
+        if outcome is not Admission.ACCEPTED:
             self._rejected.append(Rejection(fact, outcome))
             return outcome
         if cur is not None and cur.value == fact.value and cur.status is fact.status and fact.value is not None:
@@ -450,28 +498,28 @@ class SceneBelief:
         for entry in _list(data["rejected"], "belief: rejected"):
             _check_keys(entry, ("fact", "outcome"), "belief: rejected entry")
             try:
-                outcome = Outcome(entry["outcome"])
+                outcome = Admission(entry["outcome"])
             except ValueError:
                 raise BeliefError(f"belief: unknown rejection outcome {entry['outcome']!r}") from None
             belief._rejected.append(Rejection(SceneFact.from_json(entry["fact"]), outcome))
         return belief
 
 
-def _decide(new: SceneFact, cur: SceneFact | None) -> Outcome:
+def _decide(new: SceneFact, cur: SceneFact | None) -> Admission:
     """The precedence rules of the module docstring."""
     if cur is None:
-        return Outcome.ACCEPTED
+        return Admission.ACCEPTED
     if new.status is EpistemicStatus.UNKNOWN and cur.status is not EpistemicStatus.UNKNOWN:
-        return Outcome.REJECTED_UNKNOWN
+        return Admission.REJECTED_UNKNOWN
     if new.step < cur.step:
-        return Outcome.REJECTED_STALE
+        return Admission.REJECTED_STALE
     if (
         new.status is EpistemicStatus.INFERRED
         and cur.status is EpistemicStatus.OBSERVED
         and (new.step == cur.step or new.value == cur.value)
     ):
-        return Outcome.REJECTED_WEAKER
-    return Outcome.ACCEPTED
+        return Admission.REJECTED_WEAKER
+    return Admission.ACCEPTED
 
 
 def _is_place(key: FactKey) -> bool:
