@@ -87,9 +87,9 @@ class FactModel(_Strict):
     """One fact of a belief delta: f = (s, p, o, v, eta, c, E) without its step (the event's step is used).
 
     Ids and predicates are lowercase snake case; the known predicates (type, visible, holding, open, presses, in,
-    on) have a fixed value type and arity, and a binary fact's object differs from its subject. The value defaults
-    to true, or to null when the status is unknown; it is null exactly when the status is unknown. Observed
-    facts cite at least one evidence id.
+    on) have a fixed value type and arity, and the subject and object of a binary fact differ (a rule JSON Schema
+    cannot state: the validator checks it). The value defaults to true, or to null when the status is unknown; it
+    is null exactly when the status is unknown. Observed facts cite at least one evidence id.
     """
 
     model_config = ConfigDict(json_schema_extra=_fact_rules)
