@@ -1,1 +1,1 @@
-"""The Task Manager: schema of reasoner outputs, prompts, reasoners."""
+"""The Task Manager: the reasoner's reply formats (`schema`), its inputs at an event (`context`), its protocol."""

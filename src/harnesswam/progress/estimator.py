@@ -14,18 +14,18 @@ import numpy as np
 
 from harnesswam._optional import require
 from harnesswam.errors import UserError
+from harnesswam.progress.base import ProgressEstimate, ProgressModel
 from harnesswam.progress.checkpoint import LoadedCheckpoint, load_checkpoint
-from harnesswam.progress.events import ProgressEstimate
 from harnesswam.progress.text import MiniLMEmbedder, canonical_prompt
 from harnesswam.types import Observation
 
 torch = require("torch", "train")
 
-__all__ = ["ProgressEstimate", "ProgressEstimator"]
+__all__ = ["ProgressEstimate", "ProgressEstimator", "ProgressModel"]
 
 
-class ProgressEstimator:
-    """A loaded progress model with a prompt-embedding cache and a streaming frame cache."""
+class ProgressEstimator(ProgressModel):
+    """A loaded progress model with a prompt-embedding cache and a streaming frame cache (a `ProgressModel`)."""
 
     def __init__(self, loaded: LoadedCheckpoint) -> None:
         self.model = loaded.model.eval()

@@ -11,17 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from harnesswam.errors import UserError
+from harnesswam.progress.base import ProgressEstimate
 from harnesswam.types import Event, EventKind
-
-
-@dataclass(frozen=True)
-class ProgressEstimate:
-    """One output of F_phi: progress p in [0,1], completion probability c in [0,1], interval distribution."""
-
-    progress: float
-    completion: float
-    bins: tuple[float, ...] = ()
-    step: int = 0  # frames pushed since the last reset (1 for the first estimate)
 
 
 @dataclass(frozen=True)

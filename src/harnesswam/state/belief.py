@@ -421,6 +421,11 @@ class SceneBelief:
     def __len__(self) -> int:
         return len(self._facts)
 
+    def copy(self) -> SceneBelief:
+        """An independent copy (facts are immutable and shared)."""
+        history = {k: list(v) for k, v in self._history.items()}
+        return SceneBelief(dict(self._facts), history, list(self._rejected))
+
     # -- scene state and JSON -----------------------------------------------------------------------------------
 
     def to_scene_json(self, bindings: Mapping[str, str] | None = None) -> dict[str, Any]:
