@@ -42,7 +42,7 @@ JSON_SCALAR = st.one_of(
     st.integers(-(2**70), 2**70),
     st.integers(-3, 10),
     st.floats(allow_nan=False, allow_infinity=False),
-    st.sampled_from([0.0, 1.0, 2.0, -1.0, 0.5, 1e300]),
+    st.sampled_from([0.0, 1.0, 2.0, -1.0, 0.5, 1e300, 10**9, 10**9 + 1, "cup", "x" * 201]),
     TEXT,
     st.just("x" * 10_001),
 )
@@ -225,7 +225,7 @@ def test_schema_valid_means_applicable(doc: Any, step: int) -> None:
     assert VALIDATOR.is_valid(decision.to_json()) and parse_decision(decision.to_json()) == decision
 
 
-TYPED_VALUES = (True, False, 0, 1, -1, 1.0, 1.5, "drawer", "", None, [True], {"v": 1})
+TYPED_VALUES = (True, False, 0, 1, -1, 1.0, 1.5, 10**9, 10**12, "drawer", "cup", "x" * 201, "", None, [True], {"v": 1})
 ABSENT = object()
 
 
@@ -241,6 +241,7 @@ def _judge(doc: dict[str, Any]) -> None:
     assert by_schema, f"the validator accepted a reply the published schema rejects: {doc}"
     for belief in (SceneBelief(), populated()):
         belief.apply(BeliefDelta.from_reports(decision.belief_delta, 60, unseen=["bowl"], evidence=["k9"]))
+        belief.to_scene_json(decision.binding_delta)
 
 
 def test_every_known_predicate_with_every_json_type() -> None:
@@ -257,7 +258,7 @@ def test_every_known_predicate_with_every_json_type() -> None:
                                 fact[key] = v
                         _judge({"outcome": "uncertain", "decision": "observe", "belief_delta": [fact]})
                         count += 1
-    assert count == 8 * 13 * 3 * 4 * 3
+    assert count == 8 * (len(TYPED_VALUES) + 1) * 3 * 4 * 3
 
 
 @pytest.mark.parametrize(

@@ -412,6 +412,9 @@ def test_reported_facts_from_a_decision():
         ({"subject": "button", "predicate": "presses", "value": -1, "status": "inferred"}, "value", "presses must be"),
         ({"subject": "cube", "predicate": "type", "status": "inferred"}, "value", "str or null"),  # true by default
         ({"subject": "cube", "predicate": "color", "status": "maybe"}, "status", "status must be one of"),
+        ({"subject": "cube", "predicate": "type", "value": "cup", "status": "inferred"}, "value", "one of \\['object'"),
+        ({"subject": "cube", "predicate": "weight", "value": 10**10, "status": "inferred"}, "value", "within"),
+        ({"subject": "cube", "predicate": "color", "value": "r" * 201, "status": "inferred"}, "value", "at most 200"),
         ({"subject": "cube", "predicate": "color", "confidence": 2, "status": "inferred"}, "confidence", r"\[0, 1\]"),
     ],
 )
@@ -437,3 +440,20 @@ def test_reported_fact_json_numbers_and_defaults():
     assert presses.at(9) == SceneFact("button", "presses", None, 2, INF, 1.0, (), 9)
     with pytest.raises(BeliefError, match="value must be int or null"):
         ReportedFact.from_json({"subject": "button", "predicate": "presses", "value": 2.5, "status": "inferred"})
+
+
+def test_the_value_bounds_are_what_a_scene_state_holds():
+    """Any value a fact may hold fits the scene: the largest int and longest string pass, one more does not."""
+    from harnesswam.state.belief import MAX_INT, MAX_TEXT
+
+    b = SceneBelief()
+    b.update(obs("red_cube", "type", None, "object", 0))
+    b.update(obs("red_cube", "weight", None, MAX_INT, 0))
+    b.update(obs("red_cube", "label", None, "x" * MAX_TEXT, 0))
+    scene = SceneState.from_json(b.to_scene_json())
+    assert scene.to_json()["entities"]["red_cube"]["attributes"] == {"weight": MAX_INT, "label": "x" * MAX_TEXT}
+    data = b.to_scene_json()
+    for key, value in (("weight", MAX_INT + 1), ("label", "x" * (MAX_TEXT + 1))):
+        too_big = {**data, "entities": {"red_cube": {**data["entities"]["red_cube"], "attributes": {key: value}}}}
+        with pytest.raises(UserError, match=f"attributes.{key}"):
+            SceneState.from_json(too_big)

@@ -10,9 +10,11 @@ Formats (their JSON Schemas are published by `harnesswam.schemas`):
 
 The fact rules have one owner, `state.belief.SceneFact`. `FactModel`'s validator builds the `ReportedFact`
 (which builds a SceneFact) and turns its `BeliefError` into an error on the field it names; the JSON-Schema
-conditions (the id pattern, one if/then per known predicate, the status/value and status/evidence rules) are
-generated from the belief's tables. So a reply that validates always applies to a belief. One rule is beyond
-JSON Schema: the subject and object of a binary fact differ; the schema says so in words, the validator checks it.
+conditions (the id pattern, the value bounds, one if/then per known predicate, the status/value and
+status/evidence rules) are generated from the belief's tables. So a reply that validates always applies to a
+belief, and each value fits a scene state (entity types, value sizes). One rule is beyond JSON Schema: the subject and
+object of a binary fact differ; the schema says so in words, the validator checks it. Numbers are JSON numbers:
+an integer within +-MAX_INT is an int, any other number a float (kept in the belief, not shown in the scene).
 """
 
 from __future__ import annotations
@@ -28,8 +30,11 @@ from pydantic_core import PydanticCustomError
 from harnesswam.errors import UserError
 from harnesswam.skills.schema import EntityId, Text, VarName, _Strict, first_error
 from harnesswam.state.belief import (
+    CHOICES,
     ID_PATTERN,
     KNOWN_PREDICATES,
+    MAX_INT,
+    MAX_TEXT,
     MINIMUM,
     NEEDS_EVIDENCE,
     STATUSES,
@@ -47,7 +52,13 @@ _FACT_ID = rf"^{ID_PATTERN}(?!\n)$"
 _FACT_ID_WORDS = "an entity id or predicate is lowercase letters, digits and _, starting with a letter (at most 64)"
 FactId = Annotated[str, StringConstraints(pattern=_FACT_ID)]
 EvidenceId = Annotated[str, StringConstraints(min_length=1, max_length=200)]
-FactValue = bool | int | float | Annotated[str, StringConstraints(max_length=10_000)] | None
+FactValue = (
+    bool
+    | Annotated[int, Field(ge=-MAX_INT, le=MAX_INT)]
+    | float
+    | Annotated[str, StringConstraints(max_length=MAX_TEXT)]
+    | None
+)
 _JSON_TYPE: Mapping[type, str] = {bool: "boolean", int: "integer", float: "number", str: "string"}
 _UNKNOWN = EpistemicStatus.UNKNOWN.value
 _M = TypeVar("_M", bound=_Strict)
@@ -72,8 +83,10 @@ def _fact_rules(schema: dict[str, Any]) -> None:
     ]
     for predicate, (want, binary) in KNOWN_PREDICATES.items():
         value: dict[str, Any] = {"type": [_JSON_TYPE[want], "null"]}
-        if predicate in MINIMUM:
-            value["minimum"] = MINIMUM[predicate]
+        if want is int:
+            value |= {"minimum": MINIMUM.get(predicate, -MAX_INT), "maximum": MAX_INT}
+        if predicate in CHOICES:
+            value["enum"] = [*CHOICES[predicate], None]
         then: dict[str, Any] = {"properties": {"object": {"type": "string" if binary else "null"}, "value": value}}
         if binary:
             then["required"] = ["object"]

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from harnesswam.errors import UserError
+from harnesswam.skills.ontology import EntityType
 from harnesswam.state._strict import as_list, check_keys
 
 FORMAT = "harnesswam.belief/v1"
@@ -55,6 +56,9 @@ KNOWN_PREDICATES: Mapping[str, tuple[type, bool]] = {
     "on": (bool, True),
 }
 MINIMUM: Mapping[str, int] = {"presses": 0}  # least value of the numeric known predicates
+CHOICES: Mapping[str, tuple[str, ...]] = {TYPE: tuple(t.value for t in EntityType)}  # closed value sets
+MAX_INT = 10**9  # |int value| at most this, and strings at most MAX_TEXT characters: what a scene state holds
+MAX_TEXT = 200
 ID_PATTERN = r"[a-z][a-z0-9_]{0,63}"  # entity ids and predicates: lowercase snake case
 _ID = re.compile(ID_PATTERN)
 REPORT_KEYS = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")  # a ReportedFact
@@ -130,6 +134,14 @@ class SceneFact:
         finite = type(self.value) is not float or math.isfinite(self.value)
         if self.value is not None and (type(self.value) not in (bool, int, float, str) or not finite):
             raise BeliefError(f"{where}: value must be a bool, int, finite float, string or null", "value")
+        integral = type(self.value) is float and finite and self.value.is_integer()
+        if integral and KNOWN_PREDICATES.get(self.predicate, (None,))[0] is int:
+            object.__setattr__(self, "value", int(self.value))  # a JSON number without a fraction is an int
+        too_big = type(self.value) is int and abs(self.value) > MAX_INT
+        if too_big or (type(self.value) is str and len(self.value) > MAX_TEXT):
+            raise BeliefError(
+                f"{where}: value must be an int within +-{MAX_INT} or at most {MAX_TEXT} characters", "value"
+            )
         if self.predicate in KNOWN_PREDICATES:
             want, binary = KNOWN_PREDICATES[self.predicate]
             if binary != (self.object is not None):
@@ -138,10 +150,12 @@ class SceneFact:
                 )
             if binary and self.object == self.subject:
                 raise BeliefError(f"{where}: an entity cannot be {self.predicate} itself", "object")
-            if want is int and type(self.value) is float and self.value.is_integer():
-                object.__setattr__(self, "value", int(self.value))  # a JSON number without a fraction is an int
             if self.value is not None and type(self.value) is not want:
                 raise BeliefError(f"{where}: value must be {want.__name__} or null, got {self.value!r}", "value")
+            if self.predicate in CHOICES and self.value is not None and self.value not in CHOICES[self.predicate]:
+                raise BeliefError(
+                    f"{where}: value must be one of {list(CHOICES[self.predicate])}, got {self.value!r}", "value"
+                )
             least = MINIMUM.get(self.predicate)
             if least is not None and self.value is not None and self.value < least:
                 raise BeliefError(f"{where}: {self.predicate} must be >= {least}, got {self.value!r}", "value")
