@@ -25,7 +25,7 @@ from harnesswam.errors import HarnessError, UserError
 if TYPE_CHECKING:  # arrays are numpy, but importing this module must not load it (the pure core uses it)
     import numpy as np
 
-    from harnesswam.state.belief import ReportedFact
+    from harnesswam.state.facts import ReportedFact
 
 
 @dataclass(frozen=True)
@@ -147,7 +147,7 @@ class Decision:
     reason: str = ""
 
     def __post_init__(self) -> None:
-        from harnesswam.state.belief import ReportedFact  # the belief owns the fact rules; imported on use
+        from harnesswam.state.facts import ReportedFact  # the belief owns the fact rules; imported on use
 
         object.__setattr__(self, "outcome", _enum(Outcome, self.outcome, "outcome"))
         object.__setattr__(self, "decision", _enum(DecisionKind, self.decision, "decision"))

@@ -18,8 +18,9 @@ from harnesswam.manager.context import (
 )
 from harnesswam.manager.protocol import TaskManager
 from harnesswam.progress.base import ProgressEstimate
-from harnesswam.state.belief import SceneBelief, SceneFact
+from harnesswam.state.belief import SceneBelief
 from harnesswam.state.evidence import EvidenceStore
+from harnesswam.state.facts import SceneFact
 from harnesswam.state.graph import TaskGraph
 from harnesswam.state.memory import TaskMemory
 from harnesswam.types import Decision, Event, EventKind, GoalVerdict, Observation

@@ -8,7 +8,8 @@ import pytest
 
 from harnesswam.errors import UserError
 from harnesswam.manager.schema import ReplyError, parse_decision, parse_initial_belief, parse_verdict
-from harnesswam.state.belief import Admission, BeliefDelta, EpistemicStatus, ReportedFact, SceneBelief
+from harnesswam.state.belief import Admission, BeliefDelta, SceneBelief
+from harnesswam.state.facts import EpistemicStatus, ReportedFact
 from harnesswam.types import Decision, DecisionKind, GoalVerdict, Outcome
 
 BASE = {"outcome": "success", "decision": "advance"}

@@ -23,7 +23,8 @@ from jsonschema import Draft202012Validator
 
 from harnesswam.manager.schema import ReplyError, parse_decision
 from harnesswam.schemas import json_schema
-from harnesswam.state.belief import BeliefDelta, SceneBelief, SceneFact
+from harnesswam.state.belief import BeliefDelta, SceneBelief
+from harnesswam.state.facts import SceneFact
 
 SCHEMA = json_schema("decision")
 VALIDATOR = Draft202012Validator(SCHEMA)

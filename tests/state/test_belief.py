@@ -1,4 +1,5 @@
-"""Scene belief: each epistemic semantic, evidence tracing, location exclusivity, scene JSON, JSON round trips."""
+"""Scene facts and their rules; the scene belief: each epistemic semantic, evidence tracing, location exclusivity,
+scene JSON, JSON round trips."""
 
 from __future__ import annotations
 
@@ -10,16 +11,8 @@ from hypothesis import strategies as st
 
 from harnesswam.errors import UserError
 from harnesswam.skills.scene import SceneState
-from harnesswam.state.belief import (
-    Admission,
-    BeliefDelta,
-    BeliefError,
-    EpistemicStatus,
-    FactKey,
-    ReportedFact,
-    SceneBelief,
-    SceneFact,
-)
+from harnesswam.state.belief import Admission, BeliefDelta, SceneBelief
+from harnesswam.state.facts import BeliefError, EpistemicStatus, FactKey, ReportedFact, SceneFact
 
 OBS, INF, UNK = EpistemicStatus.OBSERVED, EpistemicStatus.INFERRED, EpistemicStatus.UNKNOWN
 
@@ -444,7 +437,7 @@ def test_reported_fact_json_numbers_and_defaults():
 
 def test_the_value_bounds_are_what_a_scene_state_holds():
     """Any value a fact may hold fits the scene: the largest int and longest string pass, one more does not."""
-    from harnesswam.state.belief import MAX_INT, MAX_TEXT
+    from harnesswam.state.facts import MAX_INT, MAX_TEXT
 
     b = SceneBelief()
     b.update(obs("red_cube", "type", None, "object", 0))

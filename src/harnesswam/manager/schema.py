@@ -8,7 +8,7 @@ Formats (their JSON Schemas are published by `harnesswam.schemas`):
   off the first observation, each a belief-delta fact like a decision's; the caller stamps them with the step of
   that observation.
 
-The fact rules have one owner, `state.belief.SceneFact`. `FactModel`'s validator builds the `ReportedFact`
+The fact rules have one owner, `state.facts.SceneFact`. `FactModel`'s validator builds the `ReportedFact`
 (which builds a SceneFact) and turns its `BeliefError` into an error on the field it names; the JSON-Schema
 conditions (the id pattern, the value bounds, one if/then per known predicate, the status/value and
 status/evidence rules) are generated from the belief's tables. So a reply that validates always applies to a
@@ -29,7 +29,7 @@ from pydantic_core import PydanticCustomError
 
 from harnesswam.errors import UserError
 from harnesswam.skills.schema import EntityId, Text, VarName, _Strict, first_error
-from harnesswam.state.belief import (
+from harnesswam.state.facts import (
     CHOICES,
     ID_PATTERN,
     KNOWN_PREDICATES,
@@ -69,7 +69,7 @@ class ReplyError(UserError):
 
 
 def _fact_rules(schema: dict[str, Any]) -> None:
-    """The fact conditions of `state.belief`, as JSON Schema (an allOf of if/then), added to FactModel's schema."""
+    """The fact conditions of `state.facts`, as JSON Schema (an allOf of if/then), added to FactModel's schema."""
     rules: list[dict[str, Any]] = [
         {
             "if": {"properties": {"status": {"const": _UNKNOWN}}},
