@@ -95,7 +95,7 @@ def test_load_reports_bad_files(tmp_path: Any) -> None:
 def test_to_json_validates_against_the_published_schema(scene: SceneState) -> None:
     from jsonschema import Draft202012Validator
 
-    from harnesswam.skills.schema import json_schema
+    from harnesswam.schemas import json_schema
 
     Draft202012Validator(json_schema("scene")).validate(scene.to_json())
 
@@ -103,12 +103,12 @@ def test_to_json_validates_against_the_published_schema(scene: SceneState) -> No
 # -- the scene of a belief ----------------------------------------------------------------------------------------
 
 _IDS = ("red_cube", "bowl", "plate", "top_drawer", "button", "table", "gripper")
-_TYPES = ("object", "bowl", "plate", "drawer", "button", "table", "banana", "Object")
+_TYPES = ("object", "bowl", "plate", "drawer", "button", "table")
 _VALUES = st.one_of(
     st.booleans(),
-    st.integers(-(10**12), 10**12),
+    st.integers(-(10**9), 10**9),
     st.floats(allow_nan=False, allow_infinity=False),
-    st.text(max_size=300),
+    st.text(max_size=200),
 )
 
 
@@ -125,7 +125,7 @@ def _belief_facts(draw: st.DrawFn) -> list[SceneFact]:
             "on": st.booleans(),
             "holding": st.booleans(),
             "open": st.booleans(),
-            "presses": st.integers(0, 10**12),
+            "presses": st.integers(0, 10**9),
             "visible": st.booleans(),
             "color": _VALUES,
         }[predicate]
@@ -154,12 +154,12 @@ def test_the_scene_of_a_belief_leaves_out_what_a_scene_cannot_say() -> None:
 
     see("red_cube", "type", None, "object", 0)
     see("bowl", "type", None, "bowl", 0)
-    see("fruit", "type", None, "banana", 0)  # no such entity type
+    see("fruit", "color", None, "yellow", 0)  # an entity of no known type
     see("red_cube", "on", "bowl", True, 1)  # a bowl takes "in"
-    see("red_cube", "weight", None, 10**15, 1)  # an int the scene format does not admit
-    see("red_cube", "label", None, "x" * 500, 1)
+    see("red_cube", "weight", None, 0.25, 1)  # a float: the scene format has none
     see("red_cube", "color", None, "red", 1)
-    scene = SceneState.from_belief(belief)
+    scene = SceneState.from_belief(belief, {"target": "fruit", "other": "bowl"})
     assert set(scene.entities) == {"bowl", "red_cube"} and scene.relations == ()
     assert dict(scene.entities["red_cube"].attributes) == {"color": "red"}
+    assert scene.bindings == {"other": "bowl"}  # a binding to an entity the scene lacks is left out
     assert belief.value("red_cube", "on", "bowl") is True  # the belief keeps what the scene leaves out

@@ -7,6 +7,7 @@ from typing import Any
 
 import pytest
 
+from harnesswam.manager.schema import parse_decision
 from harnesswam.skills.compiler import compile_plan, reproject
 from harnesswam.skills.results import CompiledPlan
 from harnesswam.state.belief import SceneFact
@@ -30,7 +31,7 @@ SEARCH = {
 def decision(facts: list[dict[str, Any]] = (), bindings: dict[str, str | None] | None = None, **extra: Any) -> Decision:
     """A decision as a reasoner would return it (through the JSON reader)."""
     data = {"outcome": "success", "decision": "advance", "belief_delta": list(facts), "binding_delta": bindings or {}}
-    return Decision.from_json({**data, **extra})
+    return parse_decision({**data, **extra})
 
 
 def seen(subject: str, predicate: str, obj: str | None, value: Any, step: int = 0) -> SceneFact:

@@ -53,7 +53,7 @@ def compile_command(
 
 def schema_command(name: Annotated[SchemaName, typer.Argument(help="The format.")]) -> None:
     """Print one JSON Schema."""
-    from harnesswam.skills.schema import json_schema
+    from harnesswam.schemas import json_schema
 
     print_json(json_schema(name.value))
 

@@ -1,7 +1,7 @@
 """The scene belief B_k: evidence-grounded facts f = (s, p, o, v, eta, c, E) (paper eq. scene_fact).
 
 Facts are keyed by (subject, predicate, object). `SceneBelief.update` decides whether a submitted fact becomes
-current by these rules, in order (`Outcome` names each result):
+current by these rules, in order (`Admission` names each result):
 
 1. No current fact for the key: accepted.
 2. An `unknown` fact never erases a known value: it is accepted only over another unknown fact
@@ -29,47 +29,26 @@ The scene state the compiler checks plans against is derived from a belief by `s
 from __future__ import annotations
 
 import enum
-import math
-import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any
 
-from harnesswam.errors import UserError
 from harnesswam.state._strict import as_list, check_keys
+from harnesswam.state.facts import (
+    HOLDING,
+    VISIBLE,
+    BeliefError,
+    EpistemicStatus,
+    FactKey,
+    SceneFact,
+    Value,
+)
 
 FORMAT = "harnesswam.belief/v1"
-TYPE = "type"  # (entity, "type", None) -> entity type
-VISIBLE = "visible"  # (entity, "visible", None) -> bool
-HOLDING = "holding"  # (object, "holding", None) -> bool: the gripper holds the object
 LOCATIONS = frozenset({"in", "on"})  # (object, "in"|"on", container) -> bool
-Value = bool | int | float | str | None  # the scene state (`SceneState.from_belief`) shows bool/int/str only
-# value type and arity (binary: has an object) of the predicates the scene state gives meaning to
-KNOWN_PREDICATES: Mapping[str, tuple[type, bool]] = {
-    TYPE: (str, False),
-    VISIBLE: (bool, False),
-    HOLDING: (bool, False),
-    "open": (bool, False),
-    "presses": (int, False),
-    "in": (bool, True),
-    "on": (bool, True),
-}
-_ID = re.compile(r"[a-z][a-z0-9_]{0,63}")  # entity ids and predicates: lowercase snake case
 
 
-class BeliefError(UserError):
-    """A malformed fact, delta or belief file."""
-
-
-class EpistemicStatus(enum.StrEnum):
-    """eta: how a fact is known."""
-
-    OBSERVED = "observed"  # seen directly in the cited evidence
-    INFERRED = "inferred"  # derived (from actions, other facts, memory), not seen
-    UNKNOWN = "unknown"  # unresolved; the value is null
-
-
-class Outcome(enum.StrEnum):
+class Admission(enum.StrEnum):
     """What `SceneBelief.update` did with a submitted fact."""
 
     ACCEPTED = "accepted"  # it is now the current fact for its key
@@ -78,127 +57,12 @@ class Outcome(enum.StrEnum):
     REJECTED_UNKNOWN = "rejected_unknown"  # an unknown fact against a known value
 
 
-class FactKey(NamedTuple):
-    """(subject, predicate, object); object is None for unary predicates and attributes."""
-
-    subject: str
-    predicate: str
-    object: str | None = None
-
-    def __str__(self) -> str:
-        args = self.subject if self.object is None else f"{self.subject}, {self.object}"
-        return f"{self.predicate}({args})"
-
-
-@dataclass(frozen=True)
-class SceneFact:
-    """One scene fact f = (s, p, o, v, eta, c, E) established at control step `step`."""
-
-    subject: str
-    predicate: str
-    object: str | None
-    value: Value  # bool/int/finite float/str; None exactly when status is unknown
-    status: EpistemicStatus
-    confidence: float  # in [0, 1]
-    evidence: tuple[str, ...]  # ids of the keyframes (EvidenceStore) that support it; observed facts need one
-    step: int  # control step at which the fact holds
-
-    def __post_init__(self) -> None:
-        for name in ("subject", "predicate"):
-            if not isinstance(getattr(self, name), str) or not _ID.fullmatch(getattr(self, name)):
-                raise BeliefError(f"fact {name} must be a lowercase snake-case id, got {getattr(self, name)!r}")
-        where = f"fact {FactKey(self.subject, self.predicate, self.object if isinstance(self.object, str) else None)}"
-        if self.object is not None and (not isinstance(self.object, str) or not _ID.fullmatch(self.object)):
-            raise BeliefError(f"{where}: object must be a lowercase snake-case id or null, got {self.object!r}")
-        try:
-            object.__setattr__(self, "status", EpistemicStatus(self.status))
-        except ValueError:
-            raise BeliefError(f"{where}: status must be one of {[s.value for s in EpistemicStatus]}") from None
-        finite = type(self.value) is not float or math.isfinite(self.value)
-        if self.value is not None and (type(self.value) not in (bool, int, float, str) or not finite):
-            raise BeliefError(f"{where}: value must be a bool, int, finite float, string or null, got {self.value!r}")
-        if self.predicate in KNOWN_PREDICATES:
-            want, binary = KNOWN_PREDICATES[self.predicate]
-            if binary != (self.object is not None):
-                raise BeliefError(f"{where}: {self.predicate!r} {'needs an' if binary else 'takes no'} object")
-            if binary and self.object == self.subject:
-                raise BeliefError(f"{where}: an entity cannot be {self.predicate} itself")
-            if self.value is not None and type(self.value) is not want:
-                raise BeliefError(f"{where}: value must be {want.__name__} or null, got {self.value!r}")
-            if self.predicate == "presses" and self.value is not None and self.value < 0:
-                raise BeliefError(f"{where}: presses must be >= 0, got {self.value!r}")
-        if (self.value is None) != (self.status is EpistemicStatus.UNKNOWN):
-            raise BeliefError(f"{where}: the value is null exactly when the status is unknown ({self.status})")
-        conf = self.confidence
-        if isinstance(conf, bool) or not isinstance(conf, (int, float)) or not 0.0 <= conf <= 1.0:
-            raise BeliefError(f"{where}: confidence must be a number in [0, 1], got {conf!r}")
-        object.__setattr__(self, "confidence", float(conf))
-        if isinstance(self.evidence, str) or not isinstance(self.evidence, (list, tuple)):
-            raise BeliefError(f"{where}: evidence must be a list of evidence ids, got {self.evidence!r}")
-        if not all(isinstance(e, str) and e for e in self.evidence):
-            raise BeliefError(f"{where}: evidence ids must be non-empty strings, got {self.evidence!r}")
-        object.__setattr__(self, "evidence", tuple(dict.fromkeys(self.evidence)))
-        if self.status is EpistemicStatus.OBSERVED and not self.evidence:
-            raise BeliefError(f"{where}: an observed fact must cite at least one evidence id")
-        if type(self.step) is not int or self.step < 0:
-            raise BeliefError(f"{where}: step must be a non-negative integer, got {self.step!r}")
-
-    @property
-    def key(self) -> FactKey:
-        return FactKey(self.subject, self.predicate, self.object)
-
-    def to_json(self) -> dict[str, Any]:
-        """The JSON object of this fact."""
-        return {
-            "subject": self.subject,
-            "predicate": self.predicate,
-            "object": self.object,
-            "value": self.value,
-            "status": self.status.value,
-            "confidence": self.confidence,
-            "evidence": list(self.evidence),
-            "step": self.step,
-        }
-
-    @classmethod
-    def from_json(cls, data: Any) -> SceneFact:
-        """Read a fact object; unknown or missing keys raise `BeliefError`."""
-        keys = ("subject", "predicate", "object", "value", "status", "confidence", "evidence", "step")
-        _check_keys(data, keys, "fact")
-        return cls(**{k: data[k] for k in keys})
-
-    @classmethod
-    def from_report(cls, data: Any, step: int) -> SceneFact:
-        """A fact from a reasoner's report (a `Decision.belief_delta` item: no step; value defaults to true,
-        confidence to 1, evidence to none, object to null); an unknown fact's value is dropped (it is null)."""
-        if not isinstance(data, Mapping):
-            raise BeliefError(f"a reported fact must be an object, got {type(data).__name__}")
-        keys = ("subject", "predicate", "object", "value", "status", "confidence", "evidence")
-        unknown = [k for k in data if k not in keys]
-        if unknown or "subject" not in data or "predicate" not in data or "status" not in data:
-            raise BeliefError(f"reported fact {dict(data)!r}: needs subject, predicate, status; unknown keys {unknown}")
-        status = data["status"]
-        value = None if status == EpistemicStatus.UNKNOWN.value else data.get("value", True)
-        evidence = data.get("evidence", ())
-        evidence = tuple(evidence) if isinstance(evidence, (list, tuple)) else evidence
-        return cls(
-            data["subject"],
-            data["predicate"],
-            data.get("object"),
-            value,
-            status,
-            data.get("confidence", 1.0),
-            evidence,
-            step,
-        )
-
-
 @dataclass(frozen=True)
 class Rejection:
     """A submitted fact that did not become current, and why."""
 
     fact: SceneFact
-    outcome: Outcome
+    outcome: Admission
 
 
 @dataclass(frozen=True)
@@ -251,17 +115,17 @@ class SceneBelief:
 
     # -- updates ------------------------------------------------------------------------------------------------
 
-    def update(self, fact: SceneFact) -> Outcome:
+    def update(self, fact: SceneFact) -> Admission:
         """Submit one fact; the module docstring gives the precedence rules."""
         if not isinstance(fact, SceneFact):
             raise BeliefError(f"expected a SceneFact, got {fact!r}")
         outcome = self._admit(fact)
-        if outcome is Outcome.ACCEPTED and fact.value is True:
+        if outcome is Admission.ACCEPTED and fact.value is True:
             for excluded in self._excluded_by(fact):
                 self._admit(excluded)
         return outcome
 
-    def apply(self, delta: BeliefDelta) -> tuple[Outcome, ...]:
+    def apply(self, delta: BeliefDelta) -> tuple[Admission, ...]:
         """Apply one observation's delta: visibility of unseen entities first, then each fact in order."""
         for entity in delta.unseen:
             self.mark_unobservable(entity, delta.step, delta.evidence, delta.confidence)
@@ -269,7 +133,7 @@ class SceneBelief:
 
     def mark_unobservable(
         self, entity: str, step: int, evidence: Iterable[str] = (), confidence: float = 1.0
-    ) -> Outcome:
+    ) -> Admission:
         """Record that `entity` is not visible at `step`; every other fact about it stays as it was."""
         evidence = tuple(evidence)
         status = EpistemicStatus.OBSERVED if evidence else EpistemicStatus.INFERRED
@@ -283,10 +147,10 @@ class SceneBelief:
             raise BeliefError(f"cannot invalidate {key} at step {step}: its current fact is from step {cur.step}")
         self._replace(SceneFact(*key, None, EpistemicStatus.UNKNOWN, 0.0, tuple(evidence), step))
 
-    def _admit(self, fact: SceneFact) -> Outcome:
+    def _admit(self, fact: SceneFact) -> Admission:
         cur = self._facts.get(fact.key)
         outcome = _decide(fact, cur)
-        if outcome is not Outcome.ACCEPTED:
+        if outcome is not Admission.ACCEPTED:
             self._rejected.append(Rejection(fact, outcome))
             return outcome
         if cur is not None and cur.value == fact.value and cur.status is fact.status and fact.value is not None:
@@ -377,7 +241,12 @@ class SceneBelief:
     def __len__(self) -> int:
         return len(self._facts)
 
-    # -- JSON -----------------------------------------------------------------------------------
+    def copy(self) -> SceneBelief:
+        """An independent copy (facts are immutable and shared)."""
+        history = {k: list(v) for k, v in self._history.items()}
+        return SceneBelief(dict(self._facts), history, list(self._rejected))
+
+    # -- JSON ---------------------------------------------------------------------------------------------------
 
     def to_json(self) -> dict[str, Any]:
         """The lossless JSON form (`harnesswam.belief/v1`)."""
@@ -410,28 +279,28 @@ class SceneBelief:
         for entry in _list(data["rejected"], "belief: rejected"):
             _check_keys(entry, ("fact", "outcome"), "belief: rejected entry")
             try:
-                outcome = Outcome(entry["outcome"])
+                outcome = Admission(entry["outcome"])
             except ValueError:
                 raise BeliefError(f"belief: unknown rejection outcome {entry['outcome']!r}") from None
             belief._rejected.append(Rejection(SceneFact.from_json(entry["fact"]), outcome))
         return belief
 
 
-def _decide(new: SceneFact, cur: SceneFact | None) -> Outcome:
+def _decide(new: SceneFact, cur: SceneFact | None) -> Admission:
     """The precedence rules of the module docstring."""
     if cur is None:
-        return Outcome.ACCEPTED
+        return Admission.ACCEPTED
     if new.status is EpistemicStatus.UNKNOWN and cur.status is not EpistemicStatus.UNKNOWN:
-        return Outcome.REJECTED_UNKNOWN
+        return Admission.REJECTED_UNKNOWN
     if new.step < cur.step:
-        return Outcome.REJECTED_STALE
+        return Admission.REJECTED_STALE
     if (
         new.status is EpistemicStatus.INFERRED
         and cur.status is EpistemicStatus.OBSERVED
         and (new.step == cur.step or new.value == cur.value)
     ):
-        return Outcome.REJECTED_WEAKER
-    return Outcome.ACCEPTED
+        return Admission.REJECTED_WEAKER
+    return Admission.ACCEPTED
 
 
 def _is_place(key: FactKey) -> bool:

@@ -24,16 +24,15 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from harnesswam.errors import UserError
+from harnesswam.skills.scene import SceneState
 from harnesswam.state._strict import check_keys
-from harnesswam.state.belief import BeliefDelta, SceneBelief
-from harnesswam.state.belief import Outcome as Admission
+from harnesswam.state.belief import Admission, BeliefDelta, SceneBelief
 from harnesswam.state.evidence import EvidenceStore
 from harnesswam.state.graph import GraphError, HistoryInvarianceError, NodeStatus, TaskGraph
 from harnesswam.state.memory import BindingRecord, Revision, TaskMemory
 
-if TYPE_CHECKING:  # skills builds on state: state imports nothing from it at import time
+if TYPE_CHECKING:
     from harnesswam.skills.results import CompiledPlan
-    from harnesswam.skills.scene import SceneState
     from harnesswam.types import Decision
 
 FORMAT = "harnesswam.task_state/v1"
@@ -144,8 +143,6 @@ class TaskState:
 
     def scene(self) -> SceneState:
         """The scene state the compiler checks plans against: the belief's scene with the graph's bindings."""
-        from harnesswam.skills.scene import SceneState
-
         return SceneState.from_belief(self.belief, self.graph.bindings)
 
     def to_json(self) -> dict[str, Any]:
