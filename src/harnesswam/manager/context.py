@@ -109,8 +109,12 @@ class EvidenceView:
         return self._store.meta(self._known(evidence_id))
 
     def get(self, evidence_id: str) -> Any:
-        """The payload (a keyframe); reading it may reload it from the spill directory."""
-        return self._store.get(self._known(evidence_id))
+        """The payload (a keyframe; arrays as read-only views); reading it may reload it from the spill directory."""
+        payload = self._store.get(self._known(evidence_id))
+        if hasattr(payload, "view") and hasattr(payload, "setflags"):  # a numpy array: the store's copy stays intact
+            payload = payload.view()
+            payload.setflags(write=False)
+        return payload
 
     def __contains__(self, evidence_id: object) -> bool:
         return evidence_id in self._ids
