@@ -9,6 +9,7 @@ import pytest
 
 from harnesswam import __version__
 from harnesswam.cli import main
+from harnesswam.schemas import SCHEMA_NAMES
 from harnesswam.skills.example_data import examples_dir
 
 EXAMPLES = Path(str(examples_dir()))
@@ -57,9 +58,10 @@ def test_typer_argument_errors_are_one_line_like_ours(
     _one_line_error(capsys, words, f"(see 'harnesswam {args[0]} --help')")
 
 
-def test_enum_choices_are_listed_in_help(capsys: pytest.CaptureFixture[str]) -> None:
+def test_enum_choices_are_listed_in_help(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")  # the help panel wraps at the terminal width
     for args, choices in (
-        (["schema", "--help"], "plan|scene|compiled|decision"),
+        (["schema", "--help"], "plan|scene|compiled|decision|verdict|initial_belief"),
         (["train-progress", "--help"], "cnn|mobilenet|siglip"),
         (["eval-progress", "--help"], "auto|test|val|train|all"),
     ):
@@ -73,7 +75,7 @@ def _reject_constant(token: str) -> None:
 
 def test_every_plan_command_prints_strict_json(capsys: pytest.CaptureFixture[str]) -> None:
     plan, scene = EXAMPLES / "drawer_to_plate.json", EXAMPLES / "drawer_to_plate.scene.json"
-    runs = [["schema", name] for name in ("plan", "scene", "compiled", "decision")]
+    runs = [["schema", name] for name in SCHEMA_NAMES]
     runs += [["compile", str(plan), "--scene", str(scene)], ["tasks", "--json"]]
     runs += [
         ["diagnose", str(plan), "--reference", str(EXAMPLES / "drawer_to_plate.reference.json"), "--scene", str(scene)]

@@ -24,6 +24,7 @@ from harnesswam.state.belief import SceneBelief
 from harnesswam.state.evidence import EvidenceMeta, EvidenceStore
 from harnesswam.state.graph import TaskGraph
 from harnesswam.state.memory import TaskMemory
+from harnesswam.state.task import TaskState
 from harnesswam.types import Event, Observation
 
 
@@ -183,6 +184,28 @@ class DecisionContext:
         memory_copy = TaskMemory.from_json(memory.to_json())
         copies = (belief.copy(), graph.copy(), memory_copy, EvidenceView(evidence))
         return cls(instruction, views, progress, *copies, execution, event)
+
+    @classmethod
+    def of(
+        cls,
+        state: TaskState,
+        observation: Observation,
+        progress: ProgressSummary,
+        execution: ExecutionState,
+        event: Event,
+    ) -> DecisionContext:
+        """`snapshot` of the live task state (instruction, belief, graph, memory and evidence of `state`)."""
+        return cls.snapshot(
+            state.instruction,
+            observation,
+            progress,
+            state.belief,
+            state.graph,
+            state.memory,
+            state.evidence,
+            execution,
+            event,
+        )
 
 
 _FIELD_TYPES: dict[str, type] = get_type_hints(DecisionContext)  # every field is a plain class

@@ -68,14 +68,10 @@ def test_a_context_from_a_real_episode_holds_no_simulator_state() -> None:
             if len(estimates) >= 30:
                 break
         obs = episode.env.observe()
-        context = DecisionContext.snapshot(
-            state.instruction,
+        context = DecisionContext.of(
+            state,
             obs,
             ProgressSummary.of(estimates, steps=len(estimates)),
-            state.belief,
-            state.graph,
-            state.memory,
-            state.evidence,
             ExecutionState(node="n1", node_budget=400, node_steps=len(estimates), task_budget=900),
             Event(EventKind.STALL, len(estimates), "n1", estimates[-1].progress, estimates[-1].completion),
         )
