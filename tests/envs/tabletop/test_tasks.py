@@ -373,3 +373,24 @@ def test_placement_words_and_entity_types_come_from_the_ontology() -> None:
         types = scene.entity_types()
         assert set(types) == {*scene.entity_ids(), "table"}
         assert all(entity_type(e) is t for e, t in types.items()), task_id  # the id convention holds in every task
+
+
+def test_count_arrivals_counts_only_arrivals_after_its_gate() -> None:
+    gate = Reach("top drawer opened", lambda s: s.is_open("top_drawer"), history=False)
+    gated = CountArrivals("into the bowl once after opening", "red_cube", "bowl", 1, history=True, after=gate)
+    opened = {"top_drawer": 1.0}
+    held = {"red_cube": "gripper"}
+    seq = [
+        _state(0, {"red_cube": "plate"}),
+        _state(1, held, holding="red_cube"),
+        _state(2, {"red_cube": "bowl"}),  # an arrival before the gate opened: not counted
+        _state(3, {"red_cube": "bowl"}, opening=opened),  # the gate opens; resting there is no arrival
+        _state(4, held, holding="red_cube", opening=opened),
+        _state(5, {"red_cube": "plate"}, opening=opened),
+        _state(6, held, holding="red_cube", opening=opened),
+        _state(7, {"red_cube": "bowl"}, opening=opened),  # the first arrival after the gate
+    ]
+    assert [(gate.update(s), gated.update(s)) for s in seq] == [(False, False)] * 3 + [(True, False)] * 4 + [
+        (True, True)
+    ]
+    assert gated.count == 1
