@@ -179,7 +179,7 @@ def populated() -> SceneBelief:
     return belief
 
 
-_PATH = re.compile(r"^decision: (<document>|[A-Za-z_]+)((\[\d+\])|(\.[^:\[\]]*))*: \S")
+_PATH = re.compile(r"^decision: (<document>|[A-Za-z_]+)[^\n]*: \S")  # a path (keys may hold anything), then why
 
 
 def _check_path(doc: Any, message: str) -> None:
