@@ -37,7 +37,7 @@ def test_episode_result_derives_sr_sub_and_round_trips():
     assert data["format"] == "harnesswam.episode/v1" and data["sr_sub"] == pytest.approx(2 / 3)
     assert list(data["stages"]) == ["drawer_open", "cube_grasped", "cube_on_plate"]  # stage order kept
     assert EpisodeResult.from_json(data) == r
-    assert result(stages={}).sr_sub == 0.0 and result(status="success", trace=None).success
+    assert result(stages={}).sr_sub == 1.0 and result(status="success", trace=None).success
     with pytest.raises(TypeError):
         r.stages["cube_on_plate"] = True  # read-only
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
@@ -197,6 +197,13 @@ def _enum(kind: type[enum.StrEnum], value: Any, where: str) -> Any:
         raise UserError(f"{where} must be one of {[k.value for k in kind]}, got {value!r}") from None
 
 
+def subtask_fraction(stages: Iterable[bool]) -> float:
+    """The per-episode term of SR_sub (paper eq. subtask_success_metric): the fraction of stage predicates that
+    hold; 1.0 for a task without stages (vacuously complete, as SR_task's empty product is 1)."""
+    values = tuple(stages)
+    return sum(values) / len(values) if values else 1.0
+
+
 # -- how an episode ends ------------------------------------------------------------------------------------------
 
 
@@ -270,8 +277,8 @@ class EpisodeResult:
 
     @property
     def sr_sub(self) -> float:
-        """SR_sub: the fraction of stages reached (0 for a task without stages)."""
-        return sum(self.stages.values()) / len(self.stages) if self.stages else 0.0
+        """SR_sub of the episode (`subtask_fraction` of its stages)."""
+        return subtask_fraction(self.stages.values())
 
     @property
     def success(self) -> bool:

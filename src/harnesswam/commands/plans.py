@@ -23,7 +23,10 @@ def register(app: typer.Typer) -> None:
         "compile",
         help="Project a raw plan onto a WAM's executable space (exit 0 executable, 3 infeasible, 2 invalid input).",
     )(compile_command)
-    app.command("schema", help="Print the JSON Schema of a published format (plan, scene, compiled, decision, verdict, initial_belief).")(schema_command)
+    app.command(
+        "schema",
+        help="Print the JSON Schema of a published format (plan, scene, compiled, decision, verdict, initial_belief).",
+    )(schema_command)
     app.command("demo", help="Compile an example plan against its scene and print the result.")(demo_command)
     app.command("diagnose", help="Plan-level diagnostics of a plan against a reference decomposition.")(
         diagnose_command

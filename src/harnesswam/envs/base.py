@@ -13,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from harnesswam.types import EmbodimentState, Observation
+from harnesswam.types import EmbodimentState, Observation, subtask_fraction
 
 
 @runtime_checkable
@@ -67,8 +67,8 @@ class Verdict:
 
     @property
     def sr_sub(self) -> float:
-        """SR_sub of the episode: the fraction of stage predicates that hold (1.0 for a task without stages)."""
-        return sum(self.stages) / len(self.stages) if self.stages else 1.0
+        """SR_sub of the episode: the fraction of stage predicates that hold (`types.subtask_fraction`)."""
+        return subtask_fraction(self.stages)
 
 
 @runtime_checkable
