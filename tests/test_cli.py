@@ -1,12 +1,12 @@
 """The CLI shell: --version, exit codes, and one line on stderr for every argument error, ours or typer's."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from cli_checks import one_line_error, strict_json
 from harnesswam import __version__
 from harnesswam.cli import main
 from harnesswam.schemas import SCHEMA_NAMES
@@ -15,21 +15,13 @@ from harnesswam.skills.example_data import examples_dir
 EXAMPLES = Path(str(examples_dir()))
 
 
-def _one_line_error(capsys: pytest.CaptureFixture[str], *words: str) -> None:
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert captured.out == "" and len(lines) == 1 and lines[0].startswith("harnesswam: error: "), captured.err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-
-
 def test_version_and_unknown_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["version"]) == 0
     assert capsys.readouterr().out.strip() == __version__
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.strip() == __version__
     assert main(["no-such-command"]) == 2
-    _one_line_error(capsys, "No such command 'no-such-command'", "(see 'harnesswam --help')")
+    one_line_error(capsys, "No such command 'no-such-command'", "(see 'harnesswam --help')")
 
 
 def test_no_command_prints_the_help(capsys: pytest.CaptureFixture[str]) -> None:
@@ -55,7 +47,7 @@ def test_typer_argument_errors_are_one_line_like_ours(
     args: list[str], words: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     assert main(args) == 2
-    _one_line_error(capsys, words, f"(see 'harnesswam {args[0]} --help')")
+    one_line_error(capsys, words, f"(see 'harnesswam {args[0]} --help')")
 
 
 def test_enum_choices_are_listed_in_help(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
@@ -69,11 +61,7 @@ def test_enum_choices_are_listed_in_help(capsys: pytest.CaptureFixture[str], mon
         assert choices in capsys.readouterr().out, args
 
 
-def _reject_constant(token: str) -> None:
-    raise AssertionError(f"{token} is not JSON")
-
-
-def test_every_plan_command_prints_strict_json(capsys: pytest.CaptureFixture[str]) -> None:
+def test_every_plan_command_printsstrict_json(capsys: pytest.CaptureFixture[str]) -> None:
     plan, scene = EXAMPLES / "drawer_to_plate.json", EXAMPLES / "drawer_to_plate.scene.json"
     runs = [["schema", name] for name in SCHEMA_NAMES]
     runs += [["compile", str(plan), "--scene", str(scene)], ["tasks", "--json"]]
@@ -82,10 +70,10 @@ def test_every_plan_command_prints_strict_json(capsys: pytest.CaptureFixture[str
     ]
     for args in runs:
         assert main(args) == 0, args
-        assert isinstance(json.loads(capsys.readouterr().out, parse_constant=_reject_constant), dict), args
+        assert isinstance(strict_json(capsys.readouterr().out), dict), args
     assert main(["demo"]) == 0
     out = capsys.readouterr().out
-    json.loads(out[out.index("\n{") :], parse_constant=_reject_constant)
+    strict_json(out[out.index("\n{") :])
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")

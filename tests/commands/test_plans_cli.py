@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 
+from cli_checks import one_line_error
 from harnesswam.cli import main
 from harnesswam.skills.example_data import examples_dir
 
@@ -28,14 +29,6 @@ def _node(nid: str, op: str, args: dict[str, str], deps: list[str] | None = None
 
 def _plan(*nodes: dict[str, Any]) -> dict[str, Any]:
     return {"format": "harnesswam.plan/v1", "instruction": "t", "variables": [], "nodes": list(nodes)}
-
-
-def _one_line_error(capsys: pytest.CaptureFixture[str], fragment: str) -> None:
-    captured = capsys.readouterr()
-    err = captured.err.strip()
-    assert err.startswith("harnesswam: error:") and "\n" not in err, err
-    assert fragment in err, err
-    assert "Traceback" not in captured.err and captured.out == ""
 
 
 def test_compile_executable(capsys: pytest.CaptureFixture[str]) -> None:
@@ -111,7 +104,7 @@ def test_bad_plans_exit_2_with_one_line(case: str, tmp_path: Path, capsys: pytes
     data, fragment = BAD_PLANS[case]
     plan = _write(tmp_path, "p.json", data)
     assert main(["compile", str(plan), "--scene", str(SCENE)]) == 2
-    _one_line_error(capsys, fragment)
+    one_line_error(capsys, fragment)
 
 
 def test_odd_unicode_in_values_is_just_an_unknown_entity(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -130,19 +123,19 @@ def test_odd_unicode_in_values_is_just_an_unknown_entity(tmp_path: Path, capsys:
 )
 def test_bad_scene_exits_2(scene: Any, fragment: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compile", str(PLAN), "--scene", str(_write(tmp_path, "s.json", scene))]) == 2
-    _one_line_error(capsys, fragment)
+    one_line_error(capsys, fragment)
 
 
 def test_missing_files_and_bad_profile_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["compile", str(tmp_path / "none.json"), "--scene", str(SCENE)]) == 2
-    _one_line_error(capsys, "not found")
+    one_line_error(capsys, "not found")
     caps = _write(
         tmp_path,
         "c.json",
         {"format": "harnesswam.capabilities/v1", "name": "x", "primitives": {"fly": {"prompt": "fly"}}},
     )
     assert main(["compile", str(PLAN), "--scene", str(SCENE), "--capabilities", str(caps)]) == 2
-    _one_line_error(capsys, "'fly' is not a primitive")
+    one_line_error(capsys, "'fly' is not a primitive")
 
 
 def test_a_10000_node_plan_compiles(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -176,7 +169,7 @@ def test_schema_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["schema", "compiled"]) == 0
     assert json.loads(capsys.readouterr().out)["$schema"] == "https://json-schema.org/draft/2020-12/schema"
     assert main(["schema", "graph"]) == 2
-    _one_line_error(capsys, "'graph' is not one of 'plan', 'scene', 'compiled', 'decision'")
+    one_line_error(capsys, "'graph' is not one of 'plan', 'scene', 'compiled', 'decision'")
 
 
 def test_demo_prints_a_summary_and_the_compiled_plan(capsys: pytest.CaptureFixture[str]) -> None:
@@ -186,7 +179,7 @@ def test_demo_prints_a_summary_and_the_compiled_plan(capsys: pytest.CaptureFixtu
     compiled = json.loads(out[out.index("\n{") + 1 :])
     assert compiled["status"] == "executable"
     assert main(["demo", "--example", "nope"]) == 2
-    _one_line_error(capsys, "no example 'nope'")
+    one_line_error(capsys, "no example 'nope'")
 
 
 def test_diagnose_command(capsys: pytest.CaptureFixture[str]) -> None:
@@ -196,7 +189,7 @@ def test_diagnose_command(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["projected"] == {"syntax": 1.0, "dependencies": 1.0, "binding": 1.0, "executability": 1.0}
     assert out["raw"]["executability"] == 0.0
     assert main(["diagnose", str(PLAN), "--reference", str(PLAN), "--scene", str(SCENE)]) == 2
-    _one_line_error(capsys, "reference")
+    one_line_error(capsys, "reference")
 
 
 def test_demo_works_from_an_installed_copy_outside_the_source_tree(tmp_path: Path) -> None:

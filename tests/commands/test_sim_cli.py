@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cli_checks import one_line_error, strict_json
 from harnesswam.cli import main
 from harnesswam.data.lerobot import LeRobotDataset, read_video
 from harnesswam.envs.tabletop.rollout import motor_order
@@ -72,7 +73,7 @@ def test_demos_writes_a_readable_dataset_with_skill_segments(tmp_path: Path, cap
     assert info["total_frames"] == sum(e.length for e in ds.episodes)
     before = sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*"))
     assert main(["demos", "--episodes", "1", "--out", str(out), "--image-size", str(SIZE)]) == 2
-    _one_line_error(capsys, f"{out} already exists and is not empty; pass --force to replace it")
+    one_line_error(capsys, f"{out} already exists and is not empty; pass --force to replace it")
     assert sorted((p, p.stat().st_mtime_ns) for p in out.rglob("*")) == before, "nothing rewritten"
 
 
@@ -98,7 +99,7 @@ def test_record_writes_a_side_by_side_video(tmp_path: Path, capsys: pytest.Captu
     assert list(out.parent.iterdir()) == [out], "no temporary file left behind"
     out.write_bytes(b"the user's own video")
     assert main(args) == 2
-    _one_line_error(capsys, f"{out} already exists; pass --force to replace it")
+    one_line_error(capsys, f"{out} already exists; pass --force to replace it")
     assert out.read_bytes() == b"the user's own video"
     assert main([*args, "--force"]) == 0
     assert len(read_video(out, 0, 10_000)) == len(frames) and list(out.parent.iterdir()) == [out]
@@ -139,37 +140,28 @@ def test_stages_line_names_each_stage_and_counts_the_met_ones() -> None:
     assert line == "stages: 2/3 met (open top drawer ✓, cube on plate ✗, drawers closed ✓)"
 
 
-def _one_line_error(capsys: pytest.CaptureFixture, *words: str) -> None:
-    captured = capsys.readouterr()
-    assert captured.out == "", "no partial output"
-    lines = captured.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("harnesswam: error: "), captured.err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
-
-
 def test_output_paths_are_checked_before_any_work(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     (tmp_path / "f").write_text("a file, not a directory")
     before = sorted(p.name for p in tmp_path.iterdir())
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "f" / "ds")]) == 2
-    _one_line_error(capsys, "is not a directory", "f")
+    one_line_error(capsys, "is not a directory", "f")
     assert main(["record", "--task", TASK, "--out", str(tmp_path / "f" / "x.mp4")]) == 2
-    _one_line_error(capsys, "is not a directory")
+    one_line_error(capsys, "is not a directory")
     assert main(["record", "--task", TASK, "--out", str(tmp_path / "f" / "deeper" / "x.mp4")]) == 2
-    _one_line_error(capsys, "is not a directory")
+    one_line_error(capsys, "is not a directory")
     assert main(["record", "--task", TASK, "--out", "/proc/x.mp4"]) == 2
-    _one_line_error(capsys, "cannot create files in /proc")
+    one_line_error(capsys, "cannot create files in /proc")
     assert main(["demos", "--episodes", "1", "--out", "/proc/harnesswam-ds"]) == 2
-    _one_line_error(capsys, "cannot create files in /proc")
+    one_line_error(capsys, "cannot create files in /proc")
     assert sorted(p.name for p in tmp_path.iterdir()) == before, "nothing written, no probe left"
 
 
 @pytest.mark.parametrize("size", ["100000", "1026", "14", "17"])
 def test_image_size_is_bounded(tmp_path: Path, capsys: pytest.CaptureFixture, size: str) -> None:
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "ds"), "--image-size", size]) == 2
-    _one_line_error(capsys, "16..1024", size)
+    one_line_error(capsys, "16..1024", size)
     assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.mp4"), "--image-size", size]) == 2
-    _one_line_error(capsys, "16..1024")
+    one_line_error(capsys, "16..1024")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -266,7 +258,7 @@ def test_tasks_stats_measures_history_over_samples_and_the_budget_against_refere
     assert main(["tasks", "--tasks", TASK, "--stats", "--samples", "6", "--seeds", "2", "--json"]) == 0
     captured = capsys.readouterr()
     assert "tasks --stats: 100%" in captured.err, "a progress bar"
-    doc = json.loads(captured.out, parse_constant=_reject_constant)
+    doc = strict_json(captured.out)
     (row,) = doc["tasks"]
     insts = [get_task(TASK).sample(np.random.default_rng(s)) for s in range(6)]
     assert row["stages"] == sum(len(i.stages) for i in insts)
@@ -280,11 +272,11 @@ def test_tasks_stats_measures_history_over_samples_and_the_budget_against_refere
     assert "over 6 samples of each of 1 tasks" in out and f"{row['budget_ratio']:.2f}x" in out
 
 
-def test_negative_seed_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_negative_seed_is_aone_line_error(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert main(["record", "--task", TASK, "--seed", "-1", "--out", str(tmp_path / "x.mp4")]) == 2
-    _one_line_error(capsys, "--seed must be a non-negative integer")
+    one_line_error(capsys, "--seed must be a non-negative integer")
     assert main(["demos", "--episodes", "1", "--seed", "-3", "--out", str(tmp_path / "ds")]) == 2
-    _one_line_error(capsys, "--seed must be a non-negative integer")
+    one_line_error(capsys, "--seed must be a non-negative integer")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -301,15 +293,11 @@ def test_failure_scale_multiplies_every_default_rate_and_rejects_impossible_ones
     assert _failures(True, 0.0).draw("pick", np.random.default_rng(0)) is None
     for scale, words in (("9", "sum to"), ("-1", "non-negative"), ("nan", "non-negative"), ("inf", "non-negative")):
         assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), "--failure-scale", scale]) == 2
-        _one_line_error(capsys, "--failure-scale", words)
+        one_line_error(capsys, "--failure-scale", words)
     for flags in (["--no-failures"], ["--failures"]):  # checked whatever the other flags say
         assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "d"), *flags, "--failure-scale", "-5"]) == 2
-        _one_line_error(capsys, "--failure-scale must be a non-negative number, got -5.0")
+        one_line_error(capsys, "--failure-scale must be a non-negative number, got -5.0")
     assert not (tmp_path / "d").exists()
-
-
-def _reject_constant(token: str) -> None:
-    raise AssertionError(f"{token} is not JSON")
 
 
 def _demos(tmp_path: Path, *flags: str) -> list[str]:
@@ -339,17 +327,17 @@ def test_bad_demos_arguments_are_one_line_before_any_work(
         args.remove("--tasks")
         args.remove(TASK)
     assert main(args) == 2
-    _one_line_error(capsys, words)
+    one_line_error(capsys, words)
     assert list(tmp_path.iterdir()) == [], "nothing written"
 
 
 def test_demos_out_a_file_says_so_and_record_bounds_its_seed(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     (tmp_path / "taken").write_text("a file")
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "taken")]) == 2
-    _one_line_error(capsys, "taken is a file; a dataset is a directory")
+    one_line_error(capsys, "taken is a file; a dataset is a directory")
     assert main(["demos", "--episodes", "1", "--out", str(tmp_path / "taken"), "--force"]) == 2
-    _one_line_error(capsys, "is a file")
+    one_line_error(capsys, "is a file")
     assert (tmp_path / "taken").read_text() == "a file"
     assert main(["record", "--task", TASK, "--out", str(tmp_path / "x.mp4"), "--seed", str(2**63)]) == 2
-    _one_line_error(capsys, "--seed must be at most")
+    one_line_error(capsys, "--seed must be at most")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
