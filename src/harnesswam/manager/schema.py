@@ -139,7 +139,7 @@ class FactModel(_Strict):
 class DecisionModel(_Strict):
     """What the Task Manager returns at an event (harnesswam.decision/v1)."""
 
-    format: L["harnesswam.decision/v1"] = DECISION_FORMAT
+    format: L[DECISION_FORMAT] = DECISION_FORMAT
     outcome: L[tuple(o.value for o in Outcome)]  # type: ignore[valid-type]
     decision: L[tuple(d.value for d in DecisionKind)]  # type: ignore[valid-type]
     belief_delta: Annotated[list[FactModel], Field(max_length=MAX_FACTS)] = Field(default_factory=list)
@@ -155,7 +155,7 @@ class DecisionModel(_Strict):
 class GoalVerdictModel(_Strict):
     """Whether the instruction's goal holds in the current views and belief (harnesswam.verdict/v1)."""
 
-    format: L["harnesswam.verdict/v1"] = VERDICT_FORMAT
+    format: L[VERDICT_FORMAT] = VERDICT_FORMAT
     satisfied: bool
     reason: Text = ""
     evidence: Annotated[list[EvidenceId], Field(max_length=1000)] = Field(
@@ -173,7 +173,7 @@ class InitialBeliefModel(_Strict):
     attributes (colour, shape), places (``in``/``on``) and states (``open``), citing the first keyframe's id.
     """
 
-    format: L["harnesswam.initial_belief/v1"] = INITIAL_BELIEF_FORMAT
+    format: L[INITIAL_BELIEF_FORMAT] = INITIAL_BELIEF_FORMAT
     facts: Annotated[list[FactModel], Field(max_length=MAX_FACTS)]
     reason: Text = ""
 
