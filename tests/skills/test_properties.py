@@ -21,6 +21,7 @@ from harnesswam.schemas import json_schema
 from harnesswam.skills.compiler import compile_plan, reproject
 from harnesswam.skills.results import CompiledPlan, Infeasible
 from harnesswam.skills.scene import SceneState
+from harnesswam.state.graph import Node
 
 from .conftest import EXAMPLES
 from .plangen import Case, State, check_order, final_state, topological_orders, valid_cases
@@ -175,6 +176,8 @@ def _check_result(result: Any) -> None:
     assert isinstance(result, CompiledPlan | Infeasible)
     errors = sorted(COMPILED.iter_errors(result.to_json()), key=str)
     assert not errors, errors[0]
+    if isinstance(result, CompiledPlan):  # the compiler builds nodes without re-checking: the full checks agree
+        assert all(Node(**n.to_json()) == n for n in result.nodes)
 
 
 @SETTINGS

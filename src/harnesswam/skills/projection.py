@@ -77,10 +77,10 @@ def project(
 
 
 def _compiled(w: Work) -> Node:
-    return Node(
+    return Node.prechecked(
         id=w.id,
         op=w.op,
-        args=dict(w.args),
+        args=w.args,
         deps=tuple(w.deps),
         kind=w.kind,
         pre=tuple(str(x) for x in w.pre),

@@ -127,6 +127,41 @@ class Node:
         if self.budget is not None and (type(self.budget) is not int or self.budget < 1):
             raise GraphError(f"{where}: budget must be a positive integer or null, got {self.budget!r}")
 
+    @classmethod
+    def prechecked(
+        cls,
+        id: str,
+        op: str,
+        args: Mapping[str, str],
+        deps: tuple[str, ...],
+        kind: NodeKind | str,
+        pre: tuple[str, ...],
+        eff: tuple[str, ...],
+        term: str,
+        rec: str,
+        required: bool,
+        prompt: str | None,
+        budget: int | None,
+        origin: str,
+    ) -> Node:
+        """A node from fields its producer has already checked (the compiler, whose input passed the plan schema),
+        without running the checks again: node construction was most of a compile's time. The tests re-check
+        every compiled node with the full constructor."""
+        node = object.__new__(cls)
+        items = tuple(sorted(args.items()))
+        values = {
+            "id": id,
+            "op": op,
+            "args": MappingProxyType(dict(items)),
+            "deps": tuple(deps),
+            "kind": NodeKind(kind),
+        }
+        values |= {"pre": tuple(pre), "eff": tuple(eff), "term": term, "rec": rec, "required": required}
+        values |= {"prompt": prompt, "budget": budget, "origin": origin, "_frozen_args": items}
+        for name, value in values.items():
+            object.__setattr__(node, name, value)
+        return node
+
     def __hash__(self) -> int:
         fields = (self.id, self.op, self._frozen_args, self.deps, self.kind, self.pre, self.eff, self.term, self.rec)
         return hash((*fields, self.required, self.prompt, self.budget, self.origin))
