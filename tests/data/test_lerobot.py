@@ -281,3 +281,40 @@ def test_a_truncated_video_is_one_error_naming_it(dataset_root: Path, tmp_path: 
     with pytest.raises(UserError, match=r"not a readable video") as info:
         read_video(video, 0, 3)
     assert "\n" not in str(info.value) and "ffmpeg version" not in str(info.value)
+
+
+def test_segments_are_written_in_lerobots_convention_and_read_in_both(dataset_root: Path, tmp_path: Path) -> None:
+    path = dataset_root / "meta/episodes/chunk-000/file-000.parquet"
+    eps = pq.read_table(path).to_pydict()
+    assert eps["subtask_start_frames"][:2] == [[0, 11], [0]]
+    assert eps["subtask_end_frames"][:2] == [[11, 23], [12]], "each end is the next start (or the length)"
+    assert eps["subtask_start_times"][0] == [0.0, 11 / 20] and eps["subtask_end_times"][0] == [11 / 20, 23 / 20]
+    want = [ep.segments for ep in LeRobotDataset(dataset_root).episodes]
+    assert want[0] == EPISODES[0][2] and LeRobotDataset(dataset_root).subtask_ends == "exclusive"
+
+    # an older HarnessWAM dataset: inclusive ends, no times columns
+    copy = tmp_path / "inclusive"
+    shutil.copytree(dataset_root, copy)
+    table = pq.read_table(path).drop_columns(["subtask_start_times", "subtask_end_times"])
+    inclusive = [[e - 1 for e in ends] for ends in table.column("subtask_end_frames").to_pylist()]
+    table = table.set_column(table.schema.get_field_index("subtask_end_frames"), "subtask_end_frames", [inclusive])
+    pq.write_table(table, copy / "meta/episodes/chunk-000/file-000.parquet")
+    ds = LeRobotDataset(copy)
+    assert ds.subtask_ends == "inclusive" and [ep.segments for ep in ds.episodes] == want
+
+    # LeRobot's own ends without times columns are still recognised (an end equal to the next start)
+    pq.write_table(
+        pq.read_table(path).drop_columns(["subtask_start_times", "subtask_end_times"]),
+        copy / "meta/episodes/chunk-000/file-000.parquet",
+    )
+    ds = LeRobotDataset(copy)
+    assert ds.subtask_ends == "exclusive" and [ep.segments for ep in ds.episodes] == want
+
+    # a segment that ends where it starts (empty under the exclusive reading) is named
+    bad = pq.read_table(path)
+    ends = bad.column("subtask_end_frames").to_pylist()
+    ends[0] = [0, 23]
+    bad = bad.set_column(bad.schema.get_field_index("subtask_end_frames"), "subtask_end_frames", [ends])
+    pq.write_table(bad, copy / "meta/episodes/chunk-000/file-000.parquet")
+    with pytest.raises(UserError, match="subtask 'pick up the red cube' ends"):
+        LeRobotDataset(copy)

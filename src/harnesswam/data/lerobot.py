@@ -3,15 +3,18 @@
 Layout (LeRobot ``CODEBASE_VERSION = "v3.0"``)::
 
     meta/info.json                          codebase_version, fps, features (dtype/shape/names), path templates
-    meta/stats.json                         mean/std/min/max/count per numeric feature (images per channel in [0,1])
+    meta/stats.json                         min/max/mean/std/count/q01..q99 per feature (`harnesswam.data.stats`)
     meta/tasks.parquet                      task string (pandas index "task") -> task_index
     meta/episodes/chunk-000/file-000.parquet  one row per episode: length, tasks, offsets, subtask list columns
     data/chunk-000/file-000.parquet         one row per frame
     videos/<video key>/chunk-000/file-000.mp4  all episodes back to back; an episode is a timestamp window
 
 Skill segments follow LeRobot's subtask-annotation columns (`subtask_names`, `subtask_start_frames`,
-`subtask_end_frames`, end inclusive) plus ours, `subtask_outcomes` ("success" or a failure kind). This writer puts
-every episode in file 000 of chunk 000 (no size-based rotation); the reader follows whatever offsets a dataset has.
+`subtask_end_frames`, `subtask_start_times`, `subtask_end_times`; an end is the next start, as LeRobot's SARM
+annotator writes them) plus ours, `subtask_outcomes` ("success" or a failure kind). The reader also reads the
+inclusive ends of older HarnessWAM datasets (`subtask_end_convention`); a `Segment.end` is always the last frame.
+This writer puts every episode in file 000 of chunk 000 (no size-based rotation); the reader follows whatever
+offsets a dataset has.
 """
 
 from __future__ import annotations
@@ -126,7 +129,8 @@ class LeRobotDataset:
             if key not in feats:
                 raise UserError(f"{self.root}/meta/info.json: feature {key!r} is missing (has {sorted(feats)})")
         self._rows = _read_episode_rows(self.root)
-        self.episodes = tuple(_episode_meta(r, self.root) for r in self._rows)
+        self.subtask_ends = subtask_end_convention(self._rows)
+        self.episodes = tuple(_episode_meta(r, self.root, self.subtask_ends == "exclusive") for r in self._rows)
         if not (self.root / "meta" / "tasks.parquet").is_file():
             raise UserError(f"{self.root}: meta/tasks.parquet is missing")
         self._check_data_files()
@@ -405,19 +409,44 @@ def _read_episode_rows(root: Path) -> list[dict[str, Any]]:
     return sorted(rows, key=lambda r: int(r["episode_index"]))
 
 
-def _episode_meta(row: Mapping[str, Any], root: Path) -> EpisodeMeta:
+def subtask_end_convention(rows: Iterable[Mapping[str, Any]]) -> str:
+    """How a dataset's ``subtask_end_frames`` count: "exclusive" (LeRobot's SARM annotator: each end is the next
+    segment's start, the frame after the segment's last) or "inclusive" (HarnessWAM datasets written before the
+    switch to LeRobot's convention: the segment's last frame).
+
+    Decided once per dataset: "exclusive" when the episodes carry ``subtask_end_times`` (the annotator writes
+    them and so does our writer), or when an end equals the next segment's start or the episode's length and no
+    end is one frame before the next start; otherwise "inclusive"."""
+    exclusive = inclusive = False
+    for row in rows:
+        if row.get("subtask_end_times") is not None and len(row.get("subtask_end_times") or []) > 0:
+            return "exclusive"
+        starts, ends = list(row.get("subtask_start_frames") or []), list(row.get("subtask_end_frames") or [])
+        for end, nxt in zip(ends, starts[1:], strict=False):
+            exclusive |= int(end) == int(nxt)
+            inclusive |= int(end) + 1 == int(nxt)
+        exclusive |= any(int(e) == int(row.get("length", -1)) for e in ends)
+    return "exclusive" if exclusive and not inclusive else "inclusive"
+
+
+def _episode_meta(row: Mapping[str, Any], root: Path, ends_exclusive: bool = False) -> EpisodeMeta:
+    """The episodes-table row as an EpisodeMeta; its segments' ``end`` is always the last frame (inclusive)."""
     tasks = row.get("tasks") or [""]
     names = row.get("subtask_names") or []
     starts, ends = row.get("subtask_start_frames") or [], row.get("subtask_end_frames") or []
     outcomes = row.get("subtask_outcomes") or ["success"] * len(names)  # users' datasets: all successes
+    ep = row["episode_index"]
     if not len(names) == len(starts) == len(ends) == len(outcomes):
-        raise UserError(f"{root}/meta/episodes: episode {row['episode_index']}: subtask columns differ in length")
-    segments = tuple(
-        Segment(str(p), int(s), int(e), str(o)) for p, s, e, o in zip(names, starts, ends, outcomes, strict=True)
-    )
-    return EpisodeMeta(
-        index=int(row["episode_index"]), length=int(row["length"]), task=str(tasks[0]), segments=segments
-    )
+        raise UserError(f"{root}/meta/episodes: episode {ep}: subtask columns differ in length")
+    segments = []
+    for p, s, e, o in zip(names, starts, ends, outcomes, strict=True):
+        last = int(e) - 1 if ends_exclusive else int(e)
+        if last < int(s):
+            raise UserError(
+                f"{root}/meta/episodes: episode {ep}: subtask {p!r} ends (frame {e}) before it starts ({s})"
+            )
+        segments.append(Segment(str(p), int(s), last, str(o)))
+    return EpisodeMeta(index=int(ep), length=int(row["length"]), task=str(tasks[0]), segments=tuple(segments))
 
 
 # ---- writer -----------------------------------------------------------------------------------------------

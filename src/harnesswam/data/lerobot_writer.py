@@ -12,6 +12,7 @@ import numpy as np
 
 from harnesswam._io import atomic_write_bytes, make_temp_dir, publish_dir
 from harnesswam._optional import require
+from harnesswam.data import stats as feature_stats
 from harnesswam.data.lerobot import (
     ACTION_KEY,
     ACTION_NAMES,
@@ -49,30 +50,6 @@ def check_dataset_output(root: str | Path, *, force: bool = False, option: str =
     return root
 
 
-class _Stats:
-    """Running mean/std/min/max of one feature over frames (vectors per element, images per channel)."""
-
-    def __init__(self) -> None:
-        self.count, self.total, self.squares, self.low, self.high = 0, 0.0, 0.0, np.inf, -np.inf
-
-    def add(self, values: np.ndarray) -> None:
-        """`values`: (N, D) rows, each row one observation of the D elements."""
-        v = values.astype(np.float64)
-        self.count += v.shape[0]
-        self.total = self.total + v.sum(0)
-        self.squares = self.squares + (v * v).sum(0)
-        self.low, self.high = np.minimum(self.low, v.min(0)), np.maximum(self.high, v.max(0))
-
-    def to_json(self, shape: tuple[int, ...]) -> dict[str, list[Any]]:
-        mean = self.total / self.count
-        std = np.sqrt(np.maximum(self.squares / self.count - mean * mean, 0.0))
-        out = {
-            k: np.asarray(a, dtype=np.float64).reshape(shape).tolist()
-            for k, a in (("mean", mean), ("std", std), ("min", self.low), ("max", self.high))
-        }
-        return out | {"count": [self.count]}
-
-
 class LeRobotWriter:
     """Streams episodes into a new LeRobot v3.0 dataset at `root`.
 
@@ -106,19 +83,7 @@ class LeRobotWriter:
         self._data_writer: Any = None
         self._episode_rows: list[dict[str, Any]] = []
         self._tasks: dict[str, int] = {}
-        self._stats = {
-            k: _Stats()
-            for k in (
-                *VIDEO_KEYS,
-                STATE_KEY,
-                ACTION_KEY,
-                "timestamp",
-                "frame_index",
-                "episode_index",
-                "index",
-                "task_index",
-            )
-        }
+        self._episode_stats: list[dict[str, feature_stats.Stats]] = []  # per episode, per feature
         self._frames = 0  # frames written so far (the global index of the next frame)
         self._current: dict[str, Any] | None = None
         self._closed = False
@@ -138,7 +103,7 @@ class LeRobotWriter:
         """Start a new episode of `task` (the natural-language instruction)."""
         if self._current is not None:
             raise RuntimeError("begin_episode called twice without end_episode")
-        self._current = {"task": task, "state": [], "action": []}
+        self._current = {"task": task, "state": [], "action": [], "counts": {k: [] for k in VIDEO_KEYS}}
 
     def add_frame(self, agent: np.ndarray, wrist: np.ndarray, state: np.ndarray, action: np.ndarray) -> None:
         """Append one control step: both camera images (H, W, 3) uint8, the state and the action (8,)."""
@@ -153,7 +118,7 @@ class LeRobotWriter:
                 raise ValueError(f"{key}: expected shape ({len(names)},), got {np.shape(vec)}")
         for key, img in images:
             self._video_writer(key).append_data(img)
-            self._stats[key].add(img.reshape(-1, 3) / 255.0)
+            self._current["counts"][key].append(feature_stats.channel_counts(img))
         self._current["state"].append(np.asarray(state, dtype=np.float32))
         self._current["action"].append(np.asarray(action, dtype=np.float32))
 
@@ -177,9 +142,12 @@ class LeRobotWriter:
             "task_index": np.full(n, task_index),
         }
         self._write_rows(cols)
-        for key, values in cols.items():
-            self._stats[key].add(values.reshape(n, -1))
-        self._episode_rows.append(self._episode_row(ep, cur["task"], n, segments) | dict(extra or {}))
+        ep_stats = self._stats_of(cur, cols)
+        self._episode_stats.append(ep_stats)
+        row = self._episode_row(ep, cur["task"], n, segments)
+        for key, stats in ep_stats.items():
+            row |= {f"stats/{key}/{k}": v for k, v in feature_stats.to_json(stats).items()}
+        self._episode_rows.append(row | dict(extra or {}))
         self._frames += n
         return EpisodeMeta(ep, n, cur["task"], tuple(segments))
 
@@ -191,6 +159,19 @@ class LeRobotWriter:
         for t in range(len(frames)):
             self.add_frame(frames.agent[t], frames.wrist[t], frames.state[t], frames.action[t])
         return self.end_episode(segments, extra)
+
+    def _stats_of(self, cur: Mapping[str, Any], cols: Mapping[str, np.ndarray]) -> dict[str, feature_stats.Stats]:
+        """LeRobot's per-episode statistics (`harnesswam.data.stats`): images over LeRobot's sample of frames;
+        timestamps as the float64 seconds LeRobot's writer holds (the data file stores them as float32)."""
+        n = len(cur["state"])
+        picked = feature_stats.sample_indices(n)
+        out = {
+            key: feature_stats.image_stats(np.sum([cur["counts"][key][t] for t in picked], axis=0), len(picked))
+            for key in VIDEO_KEYS
+        }
+        for key, values in cols.items():
+            out[key] = feature_stats.vector_stats(np.arange(n) / self.fps if key == "timestamp" else values)
+        return out
 
     def _episode_row(self, ep: int, task: str, n: int, segments: Sequence[Segment]) -> dict[str, Any]:
         row: dict[str, Any] = {
@@ -213,8 +194,10 @@ class LeRobotWriter:
             "meta/episodes/chunk_index": 0,
             "meta/episodes/file_index": 0,
             "subtask_names": [s.prompt for s in segments],
+            "subtask_start_times": [s.start / self.fps for s in segments],
+            "subtask_end_times": [(s.end + 1) / self.fps for s in segments],
             "subtask_start_frames": [s.start for s in segments],
-            "subtask_end_frames": [s.end for s in segments],
+            "subtask_end_frames": [s.end + 1 for s in segments],  # LeRobot's convention: the next start
             "subtask_outcomes": [s.outcome for s in segments],
         }
 
@@ -297,7 +280,10 @@ class LeRobotWriter:
         )
         pq.write_table(_tasks_table(pa, self._tasks), meta / "tasks.parquet")
         feats = features(self.image_size, self.fps)
-        stats = {k: s.to_json((3, 1, 1) if k in VIDEO_KEYS else (-1,)) for k, s in self._stats.items()}
+        stats = {
+            key: feature_stats.to_json(feature_stats.running_aggregate([ep[key] for ep in self._episode_stats]))
+            for key in self._episode_stats[0]
+        }
         n = len(self._episode_rows)
         info = {
             "codebase_version": CODEBASE_VERSION,
