@@ -29,13 +29,13 @@ demo: $(VENV)/.demo-deps
 	$(PY) -m harnesswam.cli demo
 
 test: $(VENV)/.test-deps
-	$(PY) -m ruff check src tests benchmarks
-	$(PY) -m ruff format --check src tests benchmarks
+	$(PY) -m ruff check src tests benchmarks tools
+	$(PY) -m ruff format --check src tests benchmarks tools
 	$(PY) -m pytest -q
 
 lint: $(VENV)/.test-deps
-	$(PY) -m ruff check src tests benchmarks
-	$(PY) -m ruff format --check src tests benchmarks
+	$(PY) -m ruff check src tests benchmarks tools
+	$(PY) -m ruff format --check src tests benchmarks tools
 
 # Each benchmark exits 1 when it misses a documented target, so `make bench` fails on a regression.
 bench: $(VENV)/.test-deps
