@@ -28,6 +28,10 @@ SEARCH = {
 }
 
 
+CUBE_IN_MIDDLE = {"subject": "red_cube", "predicate": "in", "object": "middle_drawer", "status": "observed"}
+CUBE_IN_MIDDLE["evidence"] = ["k7"]
+
+
 def decision(facts: list[dict[str, Any]] = (), bindings: dict[str, str | None] | None = None, **extra: Any) -> Decision:
     """A decision as a reasoner would return it (through the JSON reader)."""
     data = {"outcome": "success", "decision": "advance", "belief_delta": list(facts), "binding_delta": bindings or {}}
@@ -55,13 +59,7 @@ def state() -> TaskState:
 
 def test_a_decision_updates_belief_bindings_and_memory_together(state: TaskState) -> None:
     state.graph.mark_running("n1")
-    fact = {
-        "subject": "red_cube",
-        "predicate": "in",
-        "object": "middle_drawer",
-        "status": "observed",
-        "evidence": ["k7"],
-    }
+    fact = CUBE_IN_MIDDLE
     applied = state.apply(decision([fact], {"target_drawer": "middle_drawer"}, reason="seen"), step=7, evidence=["k7"])
     assert [str(a) for a in applied.admissions] == ["accepted"]
     assert state.belief.value("red_cube", "in", "middle_drawer") is True
@@ -98,13 +96,7 @@ def test_a_refused_binding_changes_nothing(state: TaskState) -> None:
 
 def test_revising_the_suffix_records_what_was_replaced_and_added(state: TaskState) -> None:
     state.graph.mark_running("n1")
-    fact = {
-        "subject": "red_cube",
-        "predicate": "in",
-        "object": "middle_drawer",
-        "status": "observed",
-        "evidence": ["k7"],
-    }
+    fact = CUBE_IN_MIDDLE
     state.apply(decision([fact], {"target_drawer": "middle_drawer"}), step=7)
     state.graph.mark_done("n1")
     executed = state.graph.node("n1")
