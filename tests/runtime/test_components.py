@@ -23,6 +23,7 @@ from harnesswam.runtime.components import (
     components_for,
 )
 from harnesswam.runtime.config import ABLATIONS, PRESETS, HarnessConfig, preset
+from harnesswam.runtime.planning import Replanning
 from harnesswam.runtime.trace import Trace, TraceError, read_trace
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.skills.example_data import load_example
@@ -39,6 +40,7 @@ FULL = {
     "switching": SemanticSwitching,
     "restorer": EmbodimentRecovery,
     "view": FullState,
+    "planning": Replanning,
 }
 ABLATED = {  # ablation -> (the component it changes, what it becomes)
     "wo-task-state": ("view", CurrentViewOnly),
@@ -51,7 +53,8 @@ ABLATED = {  # ablation -> (the component it changes, what it becomes)
 
 def _types(config: HarnessConfig) -> dict[str, type]:
     parts = components_for(config, PROFILE)
-    return {f.name: type(getattr(parts, f.name)) for f in dataclasses.fields(parts)}
+    chosen = {f.name: getattr(parts, f.name) for f in dataclasses.fields(parts)}
+    return {name: part if isinstance(part, type) else type(part) for name, part in chosen.items()}
 
 
 def test_the_full_method_uses_every_full_component() -> None:

@@ -7,8 +7,10 @@
   `ProgressOnlySwitching` (the estimator's event advances).
 - `Restorer` (what a failure leads to): `EmbodimentRecovery` (restore (q0, u0)) | `NoRecovery` (the episode ends).
 - `StateView` (the task state a decision is made on): `FullState` | `CurrentViewOnly` (no belief, no memory).
+- the planner (how the graph may change): `planning.Replanning` | `planning.FixedPlan` (WAM + Static Plan).
 
-`components_for(config, profile)` picks them from a `HarnessConfig`; the loop never looks at the switches.
+`components_for(config, profile)` picks them from a `HarnessConfig`; the loop never looks at the switches. The
+baselines (`runtime/baselines.py`) are other choices of the same parts.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from harnesswam.envs.base import Env
 from harnesswam.progress.base import ProgressEstimate
 from harnesswam.progress.events import MilestoneDetector
 from harnesswam.runtime.config import HarnessConfig
+from harnesswam.runtime.planning import Replanning
 from harnesswam.runtime.recovery import RecoveryRecord, restore
 from harnesswam.skills.capabilities import CapabilityProfile, display_name
 from harnesswam.skills.compiler import compile_plan, reproject
@@ -235,6 +238,7 @@ class Components:
     switching: Switching
     restorer: Restorer
     view: StateView
+    planning: type[Replanning] = Replanning
 
 
 def components_for(config: HarnessConfig, profile: CapabilityProfile) -> Components:

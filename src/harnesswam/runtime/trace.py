@@ -1,12 +1,18 @@
 """The episode trace: one JSON object per line for everything the loop does, and where its time went.
 
 Record kinds (each line has ``kind``, ``step`` (control steps since reset) and ``t`` (seconds since the episode
-started)): ``episode_start``, ``belief`` (the initial belief), ``plan`` (a raw plan), ``projection`` (the compiled
+started)): ``episode_start``, ``plan`` (a raw plan), ``projection`` (the compiled
 plan or its violations), ``node_start`` / ``node_end``, ``event``, ``decision`` (with its reason and deltas),
-``call`` (a Task Manager call with latency, tokens and attempts), ``recovery``, ``revision``, ``acquire`` (a
-cognitive node or an observe decision), ``goal`` (the final verification) and ``episode_end`` (the outcome and the
-time per part of the loop). Lines are flushed as they are written, so a trace is complete up to the moment a
-process died; `read_trace` reads one back and names the line of anything malformed.
+``call`` (a Task Manager call with latency, tokens and attempts), ``binding``, ``belief_delta`` (the facts a Task
+Manager call added or changed, and the keys it removed), ``recovery``, ``revision``, ``acquire`` (a
+cognitive node or an observe decision), ``progress`` (the estimates of one executed chunk), ``keyframe`` (both
+views, JPEG data URLs, at each step the Task Manager was asked about), ``goal`` (the final verification) and
+``episode_end`` (the outcome and the time per part of the loop). Lines are flushed as they are written, so a
+trace is complete up to the moment a process died; `read_trace` reads one back and names the line of anything
+malformed.
+
+A `Monitor` (a live display, a video writer) sees every record as it is written and every observation the loop
+steps through (`Trace.frame`); frames are never written to the file.
 
 `Timer` accounts wall time to the parts of the loop: ``sim`` (env stepping and rendering), ``wam`` (inference),
 ``progress`` (the progress model), ``manager`` (Task Manager calls), ``recovery`` (driving back); what is left is
@@ -21,9 +27,13 @@ import math
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any, Protocol
 
 from harnesswam.errors import UserError
+
+if TYPE_CHECKING:
+    from harnesswam.progress.base import ProgressEstimate
+    from harnesswam.types import Observation
 
 TRACE_FORMAT = "harnesswam.trace/v1"
 PARTS = ("sim", "wam", "progress", "manager", "recovery")
@@ -58,13 +68,37 @@ class Timer:
         return {**{k: round(v, 6) for k, v in self.spent.items()}, "harness": round(own, 6), "total": round(total, 6)}
 
 
-class Trace:
-    """Writes trace records to a JSONL file (or keeps them in memory when `path` is None)."""
+class Monitor(Protocol):
+    """Something that watches an episode as it runs (see the module docstring)."""
 
-    def __init__(self, path: str | Path | None = None, timer: Timer | None = None) -> None:
+    def record(self, record: dict[str, Any]) -> None:
+        """A trace record, as written."""
+        ...
+
+    def frame(self, obs: Observation, estimate: ProgressEstimate | None, node: str | None) -> None:
+        """An observation the loop stepped to, the progress estimate made on it and the active node."""
+        ...
+
+
+class Trace:
+    """Writes trace records to a JSONL file (or keeps them in memory when `path` is None).
+
+    `keyframe_size` is the side in pixels of the keyframe images (0: no keyframe records); `monitors` watch the
+    records and frames as they come."""
+
+    def __init__(
+        self,
+        path: str | Path | None = None,
+        timer: Timer | None = None,
+        keyframe_size: int = 128,
+        monitors: tuple[Monitor, ...] = (),
+    ) -> None:
         self.path = None if path is None else Path(path)
         self.timer = timer or Timer()
+        self.keyframe_size = keyframe_size
+        self.monitors = tuple(monitors)
         self.records: list[dict[str, Any]] = []
+        self._keyframes: set[int] = set()
         self._file: IO[str] | None = None
         if self.path is not None:
             self._file = self.path.open("x", encoding="utf-8")  # never overwrite a trace
@@ -72,15 +106,47 @@ class Trace:
     def write(self, kind: str, step: int, **fields: Any) -> None:
         record = {"kind": kind, "step": int(step), "t": round(self.timer.elapsed(), 6), **fields}
         line = json.dumps(_finite(record), allow_nan=False, default=_json_default, separators=(",", ":"))
-        self.records.append(json.loads(line))
+        record = json.loads(line)
+        self.records.append(record)
         if self._file is not None:
             self._file.write(line + "\n")
             self._file.flush()
+        for monitor in self.monitors:
+            monitor.record(record)
+
+    def frame(self, obs: Observation, estimate: ProgressEstimate | None, node: str | None) -> None:
+        """Show `obs` to the monitors (nothing is written)."""
+        for monitor in self.monitors:
+            monitor.frame(obs, estimate, node)
+
+    def keyframe(self, obs: Observation) -> None:
+        """A ``keyframe`` record of both views of `obs` (once per control step; none when keyframe_size is 0)."""
+        if not self.keyframe_size or obs.step in self._keyframes:
+            return
+        self._keyframes.add(obs.step)
+        views = {name: jpeg_data_url(image, self.keyframe_size) for name, image in
+                 (("agent", obs.agent_rgb), ("wrist", obs.wrist_rgb))}  # fmt: skip
+        self.write("keyframe", obs.step, keyframe=f"kf{obs.step}", views=views)
 
     def close(self) -> None:
         if self._file is not None:
             self._file.close()
             self._file = None
+
+
+def jpeg_data_url(image: Any, size: int, quality: int = 85) -> str:
+    """An HxWx3 uint8 image resized to `size` x `size` as a ``data:image/jpeg;base64`` URL."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    picture = Image.fromarray(image)
+    if picture.size != (size, size):
+        picture = picture.resize((size, size), Image.BILINEAR)
+    buffer = io.BytesIO()
+    picture.save(buffer, format="JPEG", quality=quality)
+    return "data:image/jpeg;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
 def _finite(value: Any) -> Any:
