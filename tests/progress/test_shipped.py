@@ -24,3 +24,28 @@ def test_shipped_checkpoint_identifies_its_training_data_without_a_local_path():
     assert dataset["episodes"] == 100 and dataset["seeds"] == list(range(2000, 2100))  # docs/progress.md Reproduce
     assert isinstance(dataset["render_version"], int) and dataset["render_version"] >= 1
     assert "/" not in dataset["name"]
+
+
+def test_streaming_runs_on_its_own_thread_count_and_restores_the_processs() -> None:
+    import pytest
+    import torch
+
+    from harnesswam.errors import UserError
+    from harnesswam.types import Observation
+
+    before = torch.get_num_threads()
+    seen: list[int] = []
+    est = ProgressEstimator.load(threads=1)
+    encode = est.model.encode_frames
+
+    def watched(x):  # the real encoder, noting the thread count it runs on
+        seen.append(torch.get_num_threads())
+        return encode(x)
+
+    est.model.encode_frames = watched
+    frame = np.zeros((64, 64, 3), np.uint8)
+    est.reset("pick up the red cube")
+    est.push(Observation(frame, frame, np.zeros(7), 1.0, 1))
+    assert seen == [1] and torch.get_num_threads() == before
+    with pytest.raises(UserError, match="threads must be a positive integer"):
+        ProgressEstimator.load(threads=0)

@@ -2,12 +2,18 @@
 
 The streaming form keeps a rolling cache of per-frame features, so each new step encodes only the newest pair of
 views; the first estimates of a skill repeat its first frame, exactly as in training.
+
+Streaming inference runs on one torch thread by default (`threads`): each step is one small frame pair, so more
+threads only add synchronisation, and beside a simulator on a 2-core machine they oversubscribe the cores (one
+measurement under load: 0.82 s per step on torch's default 2 threads, 0.12 s on one). torch's thread count is per
+process, so `push` sets it for its own call and restores it after.
 """
 
 from __future__ import annotations
 
+import contextlib
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +33,10 @@ __all__ = ["ProgressEstimate", "ProgressEstimator", "ProgressModel"]
 class ProgressEstimator(ProgressModel):
     """A loaded progress model with a prompt-embedding cache and a streaming frame cache (a `ProgressModel`)."""
 
-    def __init__(self, loaded: LoadedCheckpoint) -> None:
+    def __init__(self, loaded: LoadedCheckpoint, threads: int | None = 1) -> None:
+        if threads is not None and (type(threads) is not int or threads < 1):
+            raise UserError(f"progress estimator: threads must be a positive integer or None, got {threads!r}")
+        self.threads = threads  # torch threads for push (None: leave torch's setting as it is)
         self.model = loaded.model.eval()
         self.record = loaded.record
         self.config = loaded.model.config
@@ -41,9 +50,9 @@ class ProgressEstimator(ProgressModel):
         self._steps = 0
 
     @classmethod
-    def load(cls, path: Path | str | None = None) -> ProgressEstimator:
-        """Load a checkpoint; None loads the shipped tabletop checkpoint."""
-        return cls(load_checkpoint(None if path is None else Path(path)))
+    def load(cls, path: Path | str | None = None, threads: int | None = 1) -> ProgressEstimator:
+        """Load a checkpoint; None loads the shipped tabletop checkpoint. `threads`: see the module docstring."""
+        return cls(load_checkpoint(None if path is None else Path(path)), threads)
 
     @property
     def window(self) -> int:
@@ -108,7 +117,7 @@ class ProgressEstimator(ProgressModel):
         if self._text is None:
             raise UserError("call reset(prompt) before push(obs)")
         views = np.stack([obs.agent_rgb, obs.wrist_rgb])[None]  # (1, V, H, W, 3)
-        with torch.no_grad():
+        with torch.no_grad(), _torch_threads(self.threads):
             feat = self.model.encode_frames(torch.from_numpy(np.ascontiguousarray(views)))[0]
             if not self._cache:
                 self._cache.extend([feat] * self.window)
@@ -122,3 +131,17 @@ class ProgressEstimator(ProgressModel):
             bins=tuple(float(v) for v in out.bins[0]),
             step=self._steps,
         )
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block on `n` torch threads (None: as set), restoring the process's setting after."""
+    before = torch.get_num_threads()
+    if n is None or n == before:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
