@@ -78,20 +78,27 @@ def test_a_wam_that_raises_mid_episode_ends_in_error_with_one_result_and_a_compl
     assert np.isclose(sum(v for k, v in time.items() if k != "total"), time["total"], atol=1e-3)
 
 
-def test_occlusion_search_is_solved_from_evidence_remembered_after_the_drawers_close(tmp_path, estimator) -> None:
-    """Every drawer is opened, looked into and closed; only then is the hidden object's drawer bound, from the
-    keyframe taken while it was open. The judge's stages all hold and the loop's own verdict agrees."""
+@pytest.fixture(scope="module")
+def occlusion(tmp_path_factory, estimator) -> dict[str, Any]:
+    """`tabletop/occlusion-search-v0` at seed 11 under the full method, failures off."""
+    path = tmp_path_factory.mktemp("occlusion") / "t.jsonl"
     ep = make_tabletop("tabletop/occlusion-search-v0", render=True, image_size=IMAGE)
     try:
         wam = ScriptedExecutor(ep.privileged, failures=FailureConfig.off(), seed=11)
-        harness = _harness(estimator, Trace(tmp_path / "t.jsonl"))
+        harness = _harness(estimator, Trace(path))
         result = run_episode(ep.env, ep.judge, wam, harness, seed=11)
         hidden = ep.privileged.instance.params
     finally:
         ep.close()
+    return {"result": result, "records": read_trace(path), "hidden": hidden, "state": harness.current.state}
+
+
+def test_occlusion_search_is_solved_from_evidence_remembered_after_the_drawers_close(occlusion) -> None:
+    """Every drawer is opened, looked into and closed; only then is the hidden object's drawer bound, from the
+    keyframe taken while it was open. The judge's stages all hold and the loop's own verdict agrees."""
+    result, records, hidden = occlusion["result"], occlusion["records"], occlusion["hidden"]
     assert result.status is ExitStatus.SUCCESS, result.reason
     assert all(result.stages.values()) and result.recoveries == 0
-    records = read_trace(tmp_path / "t.jsonl")
     state = next(r for r in records if r["kind"] == "result")
     assert state["result"] == result.to_json()
     ends = [r for r in records if r["kind"] == "node_end"]
@@ -103,3 +110,30 @@ def test_occlusion_search_is_solved_from_evidence_remembered_after_the_drawers_c
     assert binding["entity"] == hidden["drawers"]["red_cylinder"] and binding["step"] == search["step"]
     seen = sorted(int(e.removeprefix("kf").split("-")[0]) for e in binding["evidence"])
     assert seen[0] < min(explored)  # the evidence includes a keyframe taken while the drawer was open
+    # every evidence keyframe of the binding has its image in the trace
+    frames = {r["keyframe"] for r in records if r["kind"] == "keyframe"}
+    assert {e.split("-")[0] for e in binding["evidence"]} <= frames
+
+
+def test_the_binding_revises_only_the_unexecuted_suffix(occlusion) -> None:
+    """History invariance: the revision the search's binding causes replaces pending nodes only, and every node
+    that had started by then is, in the final graph, exactly as it was first projected."""
+    records, graph = occlusion["records"], occlusion["state"].graph
+    (binding,) = [i for i, r in enumerate(records) if r["kind"] == "binding"]
+    first = {n["id"]: n for n in next(r for r in records if r["kind"] == "projection")["result"]["nodes"]}
+    touched: set[str] = set()
+    for i, r in enumerate(records):
+        if r["kind"] != "revision":
+            continue
+        started = {s["node"] for s in records[:i] if s["kind"] == "node_start"}
+        assert not set(r["revision"]["replaced"]) & started, f"revision {r} replaced a started node"
+        touched |= set(r["revision"]["replaced"]) | set(r["revision"]["added"])
+    assert any(r["kind"] == "revision" for r in records[binding:]), "the binding did not revise the plan"
+    started = {r["node"] for r in records[:binding] if r["kind"] == "node_start"}
+    assert len(started) >= 7  # the three looks and closes, and the search itself
+    for node in started - touched:
+        assert graph.node(node).to_json() == first[node]
+    # the suffix now names the bound drawer in its prompts
+    drawer = records[binding]["binding"]["entity"]
+    pending_then = [n for n in graph.nodes if n.id not in started and n.prompt is not None]
+    assert pending_then and any(drawer.replace("_", " ") in n.prompt for n in pending_then)

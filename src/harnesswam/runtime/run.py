@@ -61,11 +61,11 @@ class Run:
         """One Task Manager call, timed, counted and bounded. A keyframe of the views goes to the trace first, and
         the reasoner calls and binding events the call recorded in `state`'s memory (the episode's task state by
         default; the returned state for initialize) after it."""
-        self.calls += 1
         if decision:
             self.decisions += 1
             if self.decisions > self.config.max_decisions:
                 raise BudgetExhausted(f"more than {self.config.max_decisions} Task Manager decisions (max_decisions)")
+        self.calls += 1  # only a call that is made
         state = state or self.state
         calls, bindings = (len(state.memory.calls()), len(state.memory.bindings())) if state is not None else (0, 0)
         before = _facts(self.state)
