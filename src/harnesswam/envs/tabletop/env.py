@@ -8,7 +8,7 @@
 - `judge`, a `TabletopJudge`: the `envs.base.EpisodeJudge` (stage predicates psi, reference plan, verdict), for
   evaluation and demonstrations only;
 - `privileged`, a `TabletopPrivileged`: simulator truth (symbolic state, physics, the sampled instance, the last
-  command), for the scripted executor and for tests.
+  command), for the scripted executor, the oracle upper bound (`oracle.py`) and tests.
 
 `TabletopEnv(task)` alone builds an env with a core no one else holds (a runtime that needs no judge).
 The simulation itself (control, clipping, grasping) is documented in `core`.
@@ -147,8 +147,9 @@ class TabletopJudge:
 
 
 class TabletopPrivileged:
-    """Simulator truth of a tabletop episode: for the scripted executor (an oracle) and tests, never a Task
-    Manager. Read-only by convention; `physics` is the live (model, data)."""
+    """Simulator truth of a tabletop episode: for the scripted executor (an oracle), the labelled oracle upper bound
+    (`oracle.py`) and tests, never a method's Task Manager. Read-only by convention; `physics` is the live (model,
+    data)."""
 
     __slots__ = ("_sim",)
 
