@@ -11,9 +11,10 @@ from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
 from harnesswam.errors import UserError
 from harnesswam.manager.manager import TaskManager
 from harnesswam.manager.perception.perceiver import TabletopPerceiver
+from harnesswam.manager.reasoners.base import ORACLE_LABEL, ORACLE_METHOD
 from harnesswam.manager.reasoners.embedded import EmbeddedReasoner
 from harnesswam.progress.estimator import ProgressEstimator
-from harnesswam.runtime.baselines import ORACLE_LABEL, WholeTask, make_runner, method_label
+from harnesswam.runtime.baselines import WholeTask, make_runner, method_label
 from harnesswam.runtime.config import preset
 from harnesswam.runtime.episode import run_episode
 from harnesswam.runtime.harness import Harness
@@ -58,7 +59,7 @@ def test_make_runner_builds_each_method_and_refuses_what_does_not_apply(estimato
         make_runner("planner", _manager(), estimator, PROFILE)
     with pytest.raises(UserError, match="needs a Task Manager"):
         make_runner("harnesswam", None, estimator, PROFILE)
-    assert method_label("oracle") == ORACLE_LABEL and "upper bound" in ORACLE_LABEL
+    assert method_label(ORACLE_METHOD) == ORACLE_LABEL and "upper bound" in ORACLE_LABEL
     assert method_label("static-plan") == "static-plan"
 
 

@@ -13,7 +13,7 @@ of them.
   the whole task budget; no Task Manager, no plan, no progress events. The scripted tabletop executor understands
   only its canonical skill prompts, so under it this method holds still for the whole episode: that is what it
   measures there, and the executor is not taught whole instructions.
-- ``oracle``: Algorithm 1 driven by a reasoner with privileged state and perfect verification
+- ``oracle-upper-bound``: Algorithm 1 driven by a reasoner with privileged state and perfect verification
   (`envs/tabletop/oracle.py`). It is an upper bound, never a method: every output that shows it says so
   (`ORACLE_LABEL`).
 """
@@ -25,6 +25,7 @@ import traceback
 from harnesswam.envs.base import Env
 from harnesswam.errors import UserError
 from harnesswam.manager.manager import TaskManager
+from harnesswam.manager.reasoners.base import ORACLE_LABEL, ORACLE_METHOD
 from harnesswam.progress.base import ProgressModel
 from harnesswam.runtime.components import (
     CheckedProjection,
@@ -42,13 +43,12 @@ from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.types import Decision, DecisionKind, Event, EventKind, ExitStatus, Observation, Outcome
 from harnesswam.wam.base import WAM
 
-METHODS = ("harnesswam", "static-plan", "whole-task", "oracle")
-ORACLE_LABEL = "oracle (upper bound: privileged state and perfect verification; not a method)"
+METHODS = ("harnesswam", "static-plan", "whole-task", ORACLE_METHOD)
 
 
 def method_label(method: str) -> str:
     """How outputs name a method (the oracle always with its upper-bound label)."""
-    return ORACLE_LABEL if method == "oracle" else method
+    return ORACLE_LABEL if method == ORACLE_METHOD else method
 
 
 class StaticSwitching:
@@ -148,8 +148,9 @@ def make_runner(
     config: HarnessConfig | None = None,
     trace: Trace | None = None,
 ) -> Harness | WholeTask:
-    """The runner of `method` (`METHODS`). `manager` must hold the oracle reasoner for ``oracle``; ``whole-task``
-    needs neither a manager nor a progress model. Ablations apply to ``harnesswam`` (and the oracle) only."""
+    """The runner of `method` (`METHODS`). `manager` must hold the oracle reasoner for ``oracle-upper-bound``;
+    ``whole-task`` needs neither a manager nor a progress model. Ablations apply to ``harnesswam`` (and the oracle)
+    only."""
     config = config or HarnessConfig()
     if method not in METHODS:
         raise UserError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

@@ -13,11 +13,12 @@ import pytest
 from harnesswam.envs.tabletop.calibration import tabletop_calibration
 from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
 from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
-from harnesswam.envs.tabletop.oracle import ORACLE_LABEL, ORACLE_METHOD, OraclePerceiver, OracleReasoner
+from harnesswam.envs.tabletop.oracle import OraclePerceiver, OracleReasoner
 from harnesswam.envs.tabletop.spec import DRAWERS
 from harnesswam.manager.context import DecisionContext, ExecutionState, ProgressSummary
 from harnesswam.manager.manager import TaskManager
 from harnesswam.manager.perception.perceiver import TabletopPerceiver
+from harnesswam.manager.reasoners.base import ORACLE_LABEL, ORACLE_METHOD
 from harnesswam.manager.reasoners.embedded import EmbeddedReasoner
 from harnesswam.runtime.episode import run_episode
 from harnesswam.runtime.harness import Harness

@@ -39,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 from harnesswam.envs.tabletop.env import TabletopPrivileged
 from harnesswam.envs.tabletop.spec import DRAWERS, SymbolicState
 from harnesswam.manager.perception.types import Percept, SeenContainer, SeenDrawer, SeenObject
-from harnesswam.manager.reasoners.base import CallDetails, Refusal, Reply
+from harnesswam.manager.reasoners.base import ORACLE_LABEL, CallDetails, Refusal, Reply
 from harnesswam.manager.reasoners.embedded import EmbeddedReasoner
 from harnesswam.manager.rules import RuleConfig, decide, verified_presses
 from harnesswam.state.facts import EpistemicStatus, ReportedFact
@@ -53,8 +53,6 @@ if TYPE_CHECKING:
     from harnesswam.state.task import TaskState
     from harnesswam.types import GoalVerdict, Observation
 
-ORACLE_LABEL = "oracle (upper bound: privileged state and perfect verification)"  # on every reasoner call record
-ORACLE_METHOD = "oracle-upper-bound"  # EpisodeResult.method and trace file names of oracle episodes
 KNOWN_PIXELS = 10_000  # SeenObject.pixels of every object: nominal, the privileged reader knows each one fully
 _SEPARATORS = "_.:-/"  # what may stand between a namespacing prefix and a reference node id
 _OVER = (EventKind.LIKELY_COMPLETE, EventKind.STALL, EventKind.BUDGET_EXHAUSTED)  # the skill has ended

@@ -35,6 +35,11 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 
+# The oracle upper bound (`envs/tabletop/oracle.py`) reads privileged simulator state; these name it wherever it
+# appears (here, so that the runtime and reports can use them without importing a simulator).
+ORACLE_LABEL = "oracle (upper bound: privileged state and perfect verification)"  # on every reasoner call record
+ORACLE_METHOD = "oracle-upper-bound"  # its method name: EpisodeResult.method, trace file names, --method
+
 
 @dataclass(frozen=True)
 class Refusal:
