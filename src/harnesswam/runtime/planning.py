@@ -73,9 +73,9 @@ class Replanning:
             self._apply(run, result, reason)
 
     def _apply(self, run: Run, result: CompiledPlan, reason: str, supersede: Sequence[str] = ()) -> None:
-        run.revisions += 1
-        if run.revisions > self.config.max_revisions:
+        if run.revisions >= self.config.max_revisions:  # counted only once it is allowed to happen
             raise Terminated(f"more than {self.config.max_revisions} plan revisions (max_revisions)")
+        run.revisions += 1
         revision = run.state.revise(result, reason, run.obs.step, supersede=supersede)
         self.trace.write("revision", run.obs.step, revision=revision.to_json())
 
