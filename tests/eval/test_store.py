@@ -43,13 +43,20 @@ log.close()
 
 
 def test_sigkill_at_random_moments_then_resume_loses_and_duplicates_nothing(tmp_path: Path) -> None:
+    """Each writer is killed once the log has grown by a random share of its final size (so the kills land
+    mid-run however fast this machine is); the next one resumes. At the end every episode is there once."""
     path = tmp_path / "results.jsonl"
     rng = random.Random(7)
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[2] / "src")}
+    line = len(json.dumps(_result(TASKS[0], 0).to_json(), separators=(",", ":"))) + 1
+    final = line * len(TASKS) * len(SEEDS)
     kills = 0
-    for _ in range(40):
+    for _ in range(60):
+        size = path.stat().st_size if path.exists() else 0
+        target = size + rng.uniform(0.02, 0.25) * final
         proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], env=env)
-        time.sleep(rng.uniform(0.05, 0.6))
+        while proc.poll() is None and (path.stat().st_size if path.exists() else 0) < target:
+            time.sleep(0.0005)
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
