@@ -78,7 +78,7 @@ def test_malformed_templates_are_rejected_with_the_primitive_named(template: str
         ({"format": "other/v1", "name": "x", "primitives": {"pick": {"prompt": "pick"}}}, "'format' must be"),
         ({**_profile({"pick": {"prompt": "pick"}}), "extra": 1}, "unknown keys"),
         (_profile({}), "non-empty object"),
-        (_profile({"pick": {"prompt": "pick", "x": 1}}), "exactly one string key"),
+        (_profile({"pick": {"prompt": "pick", "x": 1}}), "a .prompt. and an optional .budget."),
         ({"format": FORMAT, "name": "", "primitives": {"pick": {"prompt": "pick"}}}, "'name'"),
     ],
 )
@@ -104,3 +104,17 @@ def test_a_profile_file_with_a_repeated_key_is_refused(tmp_path: Path) -> None:
     path.write_text(f'{{"format": "{FORMAT}", {body}}}')
     with pytest.raises(UserError, match="duplicate key 'name'"):
         CapabilityProfile.load(path)
+
+
+def test_primitive_budgets_are_read_checked_and_optional() -> None:
+    profile = CapabilityProfile.scripted_tabletop()
+    assert profile.budget("pick") == 270 and profile.budget("put") is None
+    doc = profile.to_json()
+    doc["primitives"]["pick"].pop("budget")
+    assert CapabilityProfile.from_json(doc).budget("pick") is None
+    doc["primitives"]["pick"]["budget"] = 0
+    with pytest.raises(UserError, match=r"primitives.pick.budget must be a positive integer"):
+        CapabilityProfile.from_json(doc)
+    doc["primitives"]["pick"] = {"prompt": "pick up the {object}", "time": 3}
+    with pytest.raises(UserError, match="a 'prompt' and an optional 'budget'"):
+        CapabilityProfile.from_json(doc)

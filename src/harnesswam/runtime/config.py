@@ -30,7 +30,7 @@ class HarnessConfig:
     """The loop's settings (see the module docstring for the ablation switches)."""
 
     # -- budgets: together with a finite graph they bound every episode ------------------------------------------
-    default_node_budget: int = 600  # T_k in control steps for a motor node whose plan gives none (30 s at 20 Hz)
+    default_node_budget: int = 600  # T_k (control steps) of a motor node whose plan and profile give none (30 s)
     max_attempts: int = 3  # attempts of one node (the first plus retries) before the episode ends
     max_projection_failures: int = 3  # consecutive infeasible projections (replans with violations) tolerated
     max_revisions: int = 12  # plan revisions (replans and reprojections) in one episode

@@ -159,7 +159,7 @@ class Harness:
         if node.prompt is None:
             unbound = state.graph.unbound(node)
             raise Terminated(f"motor node {node.id} ({node.op}) has no executable prompt (unbound: {unbound})")
-        budget = node.budget or cfg.default_node_budget
+        budget = node.budget or self.profile.budget(node.op) or cfg.default_node_budget  # T_k
         attempt = state.memory.attempt_count(node.id) + 1
         start, start_step = run.env.embodiment_state(), run.obs.step
         state.graph.mark_running(node.id)

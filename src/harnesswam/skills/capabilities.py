@@ -43,6 +43,7 @@ class PrimitiveCapability:
 
     name: str
     prompt: str  # template, e.g. "pick up the {object}"
+    budget: int | None = None  # the node budget T_k in control steps this WAM needs for the primitive, if known
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -109,6 +110,11 @@ class CapabilityProfile:
     def supports(self, op: str) -> bool:
         return op in self.primitives
 
+    def budget(self, op: str) -> int | None:
+        """The node budget T_k of primitive `op` (None: not a primitive of this profile, or none given)."""
+        cap = self.primitives.get(op)
+        return None if cap is None else cap.budget
+
     def render_prompt(self, op: str, args: Mapping[str, str]) -> str:
         """The canonical WAM prompt of primitive `op` with entity-id arguments `args`."""
         if op not in self.primitives:
@@ -130,7 +136,10 @@ class CapabilityProfile:
             "format": FORMAT,
             "name": self.name,
             "description": self.description,
-            "primitives": {k: {"prompt": v.prompt} for k, v in self.primitives.items()},
+            "primitives": {
+                k: {"prompt": v.prompt, **({} if v.budget is None else {"budget": v.budget})}
+                for k, v in self.primitives.items()
+            },
         }
 
     @classmethod
@@ -150,10 +159,15 @@ class CapabilityProfile:
             raise UserError(f"{source}: 'primitives' must be a non-empty object")
         caps: dict[str, PrimitiveCapability] = {}
         for op, spec in prims.items():
-            if not isinstance(spec, dict) or set(spec) != {"prompt"} or not isinstance(spec["prompt"], str):
-                raise UserError(f"{source}: primitives.{op} must be an object with exactly one string key 'prompt'")
+            if not isinstance(spec, dict) or not {"prompt"} <= set(spec) <= {"prompt", "budget"}:
+                raise UserError(f"{source}: primitives.{op} must be an object with a 'prompt' and an optional 'budget'")
+            if not isinstance(spec["prompt"], str):
+                raise UserError(f"{source}: primitives.{op}.prompt must be a string")
+            budget = spec.get("budget")
+            if budget is not None and (type(budget) is not int or budget < 1):
+                raise UserError(f"{source}: primitives.{op}.budget must be a positive integer (control steps)")
             caps[op] = PrimitiveCapability(
-                name=op, prompt=_check_template(spec["prompt"], f"{source}: primitives.{op}")
+                name=op, prompt=_check_template(spec["prompt"], f"{source}: primitives.{op}"), budget=budget
             )
         return cls(name=name, description=str(data.get("description", "")), primitives=caps)
 

@@ -70,6 +70,14 @@ class FailureConfig:
         """No injected failures."""
         return cls(enabled=False)
 
+    @classmethod
+    def scaled(cls, scale: float) -> FailureConfig:
+        """The default rates times `scale` (ValueError for a negative or non-finite scale, or rates over 1)."""
+        if not 0.0 <= scale < float("inf"):  # also rejects NaN
+            raise ValueError(f"the failure scale must be a non-negative number, got {scale}")
+        default = cls()
+        return cls(**{k: getattr(default, k) * scale for k in ("missed_grasp", "drop", "partial_open", "stall")})
+
     def draw(self, op: str, rng: np.random.Generator) -> str | None:
         """The failure to inject into one attempt of `op`, if any (one uniform draw per attempt)."""
         r = float(rng.uniform())

@@ -1,0 +1,149 @@
+"""One tabletop episode on the embedded defaults, from a picklable description: what `harnesswam eval` runs in
+each worker and `harnesswam run` runs once.
+
+`EpisodeSpec` names the episode (task, seed, method, ablation): the same spec gives the same initial state, the
+same executor seed and failures, the same observation interface and the same budgets under every method and
+ablation, which is what makes a comparison matched. `EpisodeOptions` holds what is shared by every episode of an
+evaluation (image size, failure rates, reasoner, checkpoint, where traces go). `run_one(spec, options)` builds the
+env, the scripted executor (the stand-in WAM), the Task Manager and the runner, runs the episode and returns its
+`EpisodeResult`; the env is closed whatever happens.
+
+The Task Manager is the embedded reasoner over RGB perception, or a VLM behind an OpenAI-compatible server
+(text-only servers get the perceiver's scene description), or for ``oracle-upper-bound`` the oracle reasoner over
+privileged state (`envs/tabletop/oracle.py`), labelled as an upper bound.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harnesswam.errors import UserError
+from harnesswam.manager.reasoners.base import ORACLE_METHOD
+from harnesswam.runtime.baselines import METHODS
+from harnesswam.runtime.config import ABLATIONS
+from harnesswam.types import EpisodeResult
+
+REASONERS = ("embedded", "vlm")
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode of an evaluation."""
+
+    task: str
+    seed: int
+    method: str = "harnesswam"
+    ablation: str = ""  # "" for the method itself, else one of runtime.config.ABLATIONS
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise UserError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        if self.ablation and self.ablation not in ABLATIONS:
+            raise UserError(f"unknown ablation {self.ablation!r}; choose one of {', '.join(ABLATIONS)}")
+        if type(self.seed) is not int or not 0 <= self.seed < 2**32:
+            raise UserError(f"seed must be an integer in 0..2**32-1, got {self.seed!r}")
+
+
+@dataclass(frozen=True)
+class EpisodeOptions:
+    """What every episode of one evaluation shares."""
+
+    image_size: int = 256  # camera resolution (the perception figures are measured at 256)
+    failures: bool = True  # the scripted executor's injected failures on (at `failure_scale` x its default rates)
+    failure_scale: float = 1.0
+    reasoner: str = "embedded"  # embedded | vlm (ignored by whole-task and the oracle)
+    vlm: Any = None  # a manager.reasoners.vlm.VLMConfig when reasoner is "vlm"
+    progress_checkpoint: Path | None = None  # None: the shipped tabletop checkpoint
+    trace_dir: Path | None = None  # where each episode's trace goes (None: traces are kept in memory only)
+    keyframe_size: int = 128  # side of the keyframe images in traces (0: none)
+    monitors: tuple[Any, ...] = field(default=(), compare=False)  # live watchers (single episodes only)
+
+    def __post_init__(self) -> None:
+        if self.reasoner not in REASONERS:
+            raise UserError(f"unknown reasoner {self.reasoner!r}; choose one of {', '.join(REASONERS)}")
+        if self.reasoner == "vlm" and self.vlm is None:
+            raise UserError("the vlm reasoner needs a server: give --vlm-base-url and --vlm-model")
+
+
+def run_one(spec: EpisodeSpec, options: EpisodeOptions) -> EpisodeResult:
+    """Run the episode `spec` under `options` (module docstring)."""
+    from harnesswam.envs.tabletop.env import make_tabletop
+    from harnesswam.envs.tabletop.executor import ScriptedExecutor
+    from harnesswam.runtime.baselines import make_runner
+    from harnesswam.runtime.config import preset
+    from harnesswam.runtime.episode import run_episode, trace_path
+    from harnesswam.runtime.trace import Trace
+    from harnesswam.skills.capabilities import CapabilityProfile
+
+    profile = CapabilityProfile.scripted_tabletop()
+    config = preset(spec.ablation or "harnesswam")
+    path = None
+    if options.trace_dir is not None:
+        path = trace_path(options.trace_dir, spec.task, spec.seed, spec.method, spec.ablation)
+        if path.exists():  # a trace of an episode that did not finish: it is run again from the start
+            path.unlink()
+    trace = Trace(path, keyframe_size=options.keyframe_size, monitors=options.monitors)
+    ep = make_tabletop(spec.task, render=True, image_size=options.image_size)
+    try:
+        wam = ScriptedExecutor(ep.privileged, failures=failure_config(options), seed=spec.seed)
+        manager = progress = None
+        if spec.method != "whole-task":
+            manager = _manager(spec.method, options, ep.privileged)
+            progress = _estimator(options.progress_checkpoint)
+        runner = make_runner(spec.method, manager, progress, profile, config, trace)
+        return run_episode(ep.env, ep.judge, wam, runner, seed=spec.seed, method=spec.method)
+    finally:
+        trace.close()
+        ep.close()
+
+
+def failure_config(options: EpisodeOptions) -> Any:
+    """The executor's failure injection: its default rates times `failure_scale`, or none."""
+    from harnesswam.envs.tabletop.executor import FailureConfig
+
+    if not options.failures:
+        return FailureConfig.off()
+    try:
+        return FailureConfig.scaled(options.failure_scale)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _manager(method: str, options: EpisodeOptions, privileged: Any) -> Any:
+    from harnesswam.envs.tabletop.calibration import tabletop_calibration
+    from harnesswam.manager.manager import TaskManager
+    from harnesswam.manager.perception.perceiver import TabletopPerceiver
+
+    if method == ORACLE_METHOD:
+        from harnesswam.envs.tabletop.oracle import OracleReasoner
+
+        return TaskManager(OracleReasoner(privileged))
+    perceiver = TabletopPerceiver(tabletop_calibration())
+    if options.reasoner == "vlm":
+        from harnesswam.manager.perception.describe import describe_percept
+        from harnesswam.manager.reasoners.vlm import VLMReasoner
+
+        describe = None if options.vlm.vision else (lambda obs: describe_percept(perceiver(obs)))
+        return TaskManager(VLMReasoner(options.vlm, describe=describe))
+    from harnesswam.manager.reasoners.embedded import EmbeddedReasoner
+
+    return TaskManager(EmbeddedReasoner(perceiver))
+
+
+@functools.lru_cache(maxsize=2)
+def _estimator(checkpoint: Path | None) -> Any:
+    """One progress estimator per checkpoint and process (it is reset at every node)."""
+    from harnesswam.progress.estimator import ProgressEstimator
+
+    return ProgressEstimator.load(checkpoint)
+
+
+def specs(tasks: Sequence[str], seeds: Sequence[int], methods: Sequence[str], ablations: Sequence[str] = ()):
+    """Every (task, seed) under every method, then under every ablation of HarnessWAM: matched conditions."""
+    out = [EpisodeSpec(t, s, m) for m in methods for t in tasks for s in seeds]
+    out += [EpisodeSpec(t, s, "harnesswam", a) for a in ablations for t in tasks for s in seeds]
+    return out
