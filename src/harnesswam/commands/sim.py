@@ -218,27 +218,16 @@ def write_video(
 def _render_episode(
     task_id: str, seed: int, path: Path, *, wrist: bool, failures: Any, image_size: int
 ) -> tuple[int, tuple[tuple[str, bool], ...]]:
-    import imageio.v2 as imageio
     from tqdm import tqdm
 
     from harnesswam.envs.tabletop.rollout import StepRecord, make_reference_episode, run_reference
+    from harnesswam.viz.video import mp4_writer
 
     episode, executor = make_reference_episode(task_id, seed, failures=failures, render=True, image_size=image_size)
     steps = 0
     bar = tqdm(desc="record", unit="frame", file=sys.stderr)
     try:
-        with imageio.get_writer(
-            path,
-            format="FFMPEG",
-            mode="I",
-            fps=20,
-            codec="libx264",
-            pixelformat="yuv420p",
-            quality=None,
-            macro_block_size=1,
-            ffmpeg_log_level="error",
-            output_params=["-crf", "20", "-preset", "veryfast"],
-        ) as video:
+        with mp4_writer(path) as video:
             for rec in run_reference(episode, executor, retries=DEMO_RETRIES if failures.enabled else 0):
                 if isinstance(rec, StepRecord):
                     frame = np.hstack([rec.obs.agent_rgb, rec.obs.wrist_rgb]) if wrist else rec.obs.agent_rgb
