@@ -65,21 +65,21 @@ def _check_image_size(size: int) -> None:
         )
 
 
-def _failures(enabled: bool, scale: float = 1.0) -> Any:
-    """The executor's failure injection: the default rates times `scale`, or none."""
+def _failures(enabled: bool, scale: float = 1.0, option: str = "--failure-scale") -> Any:
+    """The executor's failure injection: the default rates times `scale`, or none (`option` names the flag)."""
     from dataclasses import fields
 
     from harnesswam.envs.tabletop.executor import FailureConfig
 
     if not 0.0 <= scale < float("inf"):  # also rejects NaN; checked whether or not failures are on
-        raise UserError(f"--failure-scale must be a non-negative number, got {scale}")
+        raise UserError(f"{option} must be a non-negative number, got {scale}")
     if not enabled:
         return FailureConfig.off()
     rates = {f.name: getattr(FailureConfig(), f.name) * scale for f in fields(FailureConfig) if f.name != "enabled"}
     try:
         return FailureConfig(**rates)
     except ValueError as exc:
-        raise UserError(f"--failure-scale {scale}: {exc}") from None
+        raise UserError(f"{option} {scale}: {exc}") from None
 
 
 def demos(

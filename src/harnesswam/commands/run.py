@@ -1,0 +1,320 @@
+"""CLI commands of the runtime: `run` (one episode with a live display, its trace, mp4 and HTML report) and `report`
+(the HTML report rebuilt from a trace alone)."""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import math
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from harnesswam.commands._vlm_options import (
+    DEFAULT_KEY_ENV,
+    DEFAULT_MAX_RETRIES,
+    DEFAULT_TEMPERATURE,
+    DEFAULT_TIMEOUT_S,
+    VLMApiKeyEnv,
+    VLMBaseUrl,
+    VLMMaxRetries,
+    VLMModel,
+    VLMTemperature,
+    VLMTextOnly,
+    VLMTimeout,
+    vlm_config,
+)
+from harnesswam.errors import OutputExistsError, UserError
+
+EXIT_EPISODE_ERROR = 1  # the episode ran but ended in status error (a component raised; the trace says which)
+VIDEO, REPORT = "episode.mp4", "report.html"
+
+
+class Method(enum.StrEnum):
+    """`runtime.baselines.METHODS` (kept equal by a test; importing the runtime here would slow every command)."""
+
+    HARNESSWAM = "harnesswam"
+    STATIC_PLAN = "static-plan"
+    WHOLE_TASK = "whole-task"
+    ORACLE = "oracle"
+
+
+class Ablation(enum.StrEnum):
+    """`runtime.config.ABLATIONS` (kept equal by a test)."""
+
+    WO_TASK_STATE = "wo-task-state"
+    WO_PROJECTION = "wo-projection"
+    WO_PROGRESS_EVENTS = "wo-progress-events"
+    PROGRESS_ONLY = "progress-only"
+    WO_RECOVERY = "wo-recovery"
+
+
+class ReasonerKind(enum.StrEnum):
+    EMBEDDED = "embedded"
+    VLM = "vlm"
+
+
+def register(app: typer.Typer) -> None:
+    """Add this area's commands to `app`."""
+    app.command(
+        "run",
+        help="Run one episode with a live display; write its trace, an mp4 of both views and an HTML report to --out "
+        "(exit 0 when the episode ran, 1 when it ended in error, 2 bad input).",
+    )(run_command)
+    app.command("report", help="Rebuild the self-contained HTML report of an episode from its trace alone.")(
+        report_command
+    )
+
+
+def run_command(
+    task: Annotated[str, typer.Option("--task", help="Task id, e.g. tabletop/occlusion-search-v0.")],
+    seed: Annotated[int, typer.Option("--seed", help="Episode seed (the env and the executor's failures).")],
+    out: Annotated[Path, typer.Option("--out", help="Directory for the trace, episode.mp4 and report.html.")],
+    method: Annotated[
+        Method, typer.Option("--method", help="The method (oracle: an upper bound).")
+    ] = Method.HARNESSWAM,
+    ablation: Annotated[Ablation | None, typer.Option("--ablation", help="One ablation of harnesswam.")] = None,
+    reasoner: Annotated[ReasonerKind, typer.Option("--reasoner", help="The Task Manager's reasoner.")] = (
+        ReasonerKind.EMBEDDED
+    ),
+    base_url: VLMBaseUrl = None,  # type: ignore[assignment]
+    model: VLMModel = None,  # type: ignore[assignment]
+    api_key_env: VLMApiKeyEnv = DEFAULT_KEY_ENV,
+    timeout: VLMTimeout = DEFAULT_TIMEOUT_S,
+    temperature: VLMTemperature = DEFAULT_TEMPERATURE,
+    max_retries: VLMMaxRetries = DEFAULT_MAX_RETRIES,
+    text_only: VLMTextOnly = False,
+    image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
+    failures: Annotated[
+        str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
+    ] = "default",
+    no_video: Annotated[bool, typer.Option("--no-video", help="Write no mp4.")] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Write into a non-empty --out, replacing this run's outputs there.")
+    ] = False,
+) -> None:
+    """Run one episode and write its trace, video and report (the checks all come before any work)."""
+    from harnesswam.commands.sim import _check_image_size, _check_seed
+    from harnesswam.envs.tabletop.tasks import get_task
+    from harnesswam.runtime.config import preset
+
+    task_id = get_task(task).id
+    _check_seed(seed)
+    _check_image_size(image_size)
+    failure_config = failure_option(failures)
+    config = preset(ablation.value if ablation is not None else "harnesswam")
+    vlm = None
+    if reasoner is ReasonerKind.VLM:
+        if base_url is None or model is None:
+            raise UserError("--reasoner vlm needs --vlm-base-url and --vlm-model")
+        vlm = vlm_config(base_url, model, api_key_env, timeout, temperature, text_only, max_retries)
+    elif base_url is not None or model is not None:
+        raise UserError("--vlm-base-url and --vlm-model are for --reasoner vlm")
+    if method.value == "whole-task" and reasoner is ReasonerKind.VLM:
+        raise UserError("WAM + Whole Task asks no Task Manager: drop --reasoner vlm")
+    out = _check_out_dir(out, force)
+    code = run_episode_to(
+        out, task_id, seed, method.value, config, vlm, failure_config, image_size, not no_video, force
+    )
+    if code:
+        raise typer.Exit(code)
+
+
+def failure_option(value: str) -> Any:
+    """`--failures default|off|SCALE`: the executor's failure injection, as `demos --failure-scale` scales it."""
+    from harnesswam.commands.sim import _failures
+
+    if value in ("default", "off"):
+        return _failures(value == "default", option="--failures")
+    try:
+        scale = float(value)
+    except ValueError:
+        raise UserError(f"--failures must be default, off or a non-negative number, got {value!r}") from None
+    if not math.isfinite(scale) or scale < 0:
+        raise UserError(f"--failures must be default, off or a non-negative number, got {value!r}")
+    return _failures(True, scale, option="--failures")
+
+
+def _check_out_dir(out: Path, force: bool) -> Path:
+    from harnesswam.data.paths import check_output_path
+
+    path = check_output_path(out)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"--out {out} is a file; the outputs go into a directory")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise OutputExistsError(out)
+    return Path(out)
+
+
+def _manager(method: str, privileged: Any, vlm: Any) -> Any:
+    """The Task Manager of `method`: the embedded reasoner (RGB perception with the published calibration) or the
+    VLM reasoner; None for WAM + Whole Task. The oracle's reasoner reads `privileged` (simulator truth)."""
+    from harnesswam.envs.tabletop.calibration import tabletop_calibration
+    from harnesswam.manager.manager import TaskManager
+    from harnesswam.manager.perception.perceiver import TabletopPerceiver
+
+    if method == "whole-task":
+        return None
+    if method == "oracle":
+        raise UserError("the oracle reasoner is not available")
+    perceiver = TabletopPerceiver(tabletop_calibration())
+    if vlm is None:
+        from harnesswam.manager.reasoners.embedded import EmbeddedReasoner
+
+        return TaskManager(EmbeddedReasoner(perceiver))
+    from harnesswam.manager.perception.describe import describe_percept
+    from harnesswam.manager.reasoners.vlm import VLMReasoner
+
+    describe = None if vlm.vision else (lambda obs: describe_percept(perceiver(obs)))
+    return TaskManager(VLMReasoner(vlm, describe=describe))
+
+
+def run_episode_to(
+    out: Path,
+    task_id: str,
+    seed: int,
+    method: str,
+    config: Any,
+    vlm: Any,
+    failures: Any,
+    image_size: int,
+    video: bool,
+    force: bool,
+) -> int:
+    """Build the episode, run it under the live display (and the video monitor), write the report; print the
+    summary. Returns the exit code."""
+    from harnesswam.envs.tabletop.env import make_tabletop
+    from harnesswam.envs.tabletop.executor import ScriptedExecutor
+    from harnesswam.runtime.baselines import make_runner, method_label
+    from harnesswam.runtime.episode import trace_path
+    from harnesswam.runtime.trace import Trace
+    from harnesswam.skills.capabilities import CapabilityProfile
+
+    profile = CapabilityProfile.scripted_tabletop()
+    ep = make_tabletop(task_id, render=True, image_size=image_size)
+    try:
+        manager = _manager(method, ep.privileged, vlm)
+        progress = None if method == "whole-task" else _estimator()
+        make_runner(method, manager, progress, profile, config, Trace())  # its refusals, before anything is written
+        trace_file = trace_path(out, task_id, seed, method, config.ablation)
+        _prepare(out, trace_file, video, force)
+        wam = ScriptedExecutor(ep.privileged, profile, failures=failures, seed=seed)
+        result, frames = _run(
+            ep,
+            wam,
+            seed,
+            method,
+            method_label(method),
+            trace_file,
+            out / VIDEO if video else None,
+            lambda trace: make_runner(method, manager, progress, profile, config, trace),
+            force,
+        )
+    finally:
+        ep.close()
+    report = write_report(trace_file, out / REPORT, force=force)
+    print(summary_line(result, method_label(method)))
+    print(f"trace: {trace_file}")
+    print(f"video: {out / VIDEO} ({frames} frames at 20 fps)" if video else "video: none (--no-video)")
+    print(f"report: {report}")
+    return EXIT_EPISODE_ERROR if result.status.value == "error" else 0
+
+
+def _estimator() -> Any:
+    from harnesswam.progress.estimator import ProgressEstimator
+
+    return ProgressEstimator.load()
+
+
+def _prepare(out: Path, trace_file: Path, video: bool, force: bool) -> None:
+    """Create --out; with --force, remove this run's earlier trace and, under --no-video, its stale video."""
+    from harnesswam.data.paths import make_parent_dirs
+
+    make_parent_dirs(out / "x")
+    if force:
+        trace_file.unlink(missing_ok=True)
+        if not video:
+            (out / VIDEO).unlink(missing_ok=True)
+
+
+def _run(
+    ep: Any,
+    wam: Any,
+    seed: int,
+    method: str,
+    label: str,
+    trace_file: Path,
+    video: Path | None,
+    runner: Any,
+    force: bool,
+) -> tuple[Any, int]:
+    """The episode under the monitors. The mp4 is written to a temporary name and published only when the
+    episode returned; an interrupt leaves the trace complete (run_episode closes it) and no partial video."""
+    from harnesswam._io import atomic_output
+    from harnesswam.runtime.episode import run_episode
+    from harnesswam.runtime.trace import Trace
+    from harnesswam.viz.live import live_display
+    from harnesswam.viz.video import VideoMonitor
+
+    with contextlib.ExitStack() as stack:
+        vm = VideoMonitor(stack.enter_context(atomic_output(video, force=force))) if video is not None else None
+        display = live_display(sys.stderr, label)
+        monitors = (display,) if vm is None else (display, vm)
+        try:
+            result = run_episode(ep.env, ep.judge, wam, runner(Trace(trace_file, monitors=monitors)), seed, method)
+        finally:
+            display.close()
+            if vm is not None:
+                vm.close()
+        if vm is not None and vm.frames == 0:
+            raise UserError(f"the episode produced no frame, so there is no video: {result.reason}")
+    return result, 0 if vm is None else vm.frames
+
+
+def summary_line(result: Any, label: str) -> str:
+    """'success: stages 2/2 (SR_task 1, SR_sub 1.00), 342 steps, 8 Task Manager calls, 0 recoveries [method]'."""
+    stages = list(result.stages.values())
+    met = sum(stages)
+    sr_task = int(bool(stages) and all(stages))
+    return (
+        f"{result.status.value}: stages {met}/{len(stages)} (SR_task {sr_task}, SR_sub {result.sr_sub:.2f}), "
+        f"{result.steps} steps, {result.manager_calls} Task Manager calls, {result.recoveries} recoveries "
+        f"[{label}{', ' + result.ablation if result.ablation else ''}]; {result.reason}"
+    )
+
+
+def write_report(trace_file: Path, out: Path, force: bool = False) -> Path:
+    """Write the HTML report of `trace_file` to `out` atomically; returns `out`."""
+    from harnesswam._io import atomic_write_bytes
+    from harnesswam.runtime.trace import read_trace
+    from harnesswam.viz.report import episode_html
+
+    html = episode_html(read_trace(trace_file))
+    return atomic_write_bytes(out, html.encode("utf-8"), force=force)
+
+
+def report_command(
+    trace: Annotated[Path, typer.Argument(help="An episode trace (.jsonl) written by `harnesswam run`.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", help="The HTML file to write (default: report.html beside the trace).")
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing file at --out.")] = False,
+) -> None:
+    """Rebuild the HTML report from the trace alone (the same trace always gives the same bytes)."""
+    from harnesswam._io import atomic_write_bytes
+    from harnesswam.data.paths import check_output_path
+    from harnesswam.runtime.trace import read_trace
+    from harnesswam.viz.report import episode_html
+
+    target = out if out is not None else trace.parent / REPORT
+    if target.is_dir():
+        raise UserError(f"--out {target} is a directory")
+    check_output_path(target)
+    if (target.exists() or target.is_symlink()) and not force:
+        raise OutputExistsError(target)
+    records = read_trace(trace)  # a missing or malformed trace is one line naming the file and line
+    atomic_write_bytes(target, episode_html(records).encode("utf-8"), force=force)
+    keyframes = sum(r["kind"] == "keyframe" for r in records)
+    print(f"wrote {target}: {len(records)} records, {keyframes} keyframes")
