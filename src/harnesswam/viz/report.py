@@ -52,8 +52,8 @@ rect.o-done,rect.o-failed,rect.o-running{stroke:#fff;stroke-width:1.5}
 .c{fill:none;stroke:#ef6c00;stroke-width:1.4;stroke-dasharray:4 3}
 .legend span{display:inline-block;margin-right:14px;font-size:12px;color:#39404f}
 .sw{display:inline-block;width:12px;height:10px;margin-right:4px;vertical-align:-1px;border-radius:2px}
-.strip{display:flex;flex-wrap:wrap;gap:10px}
-.card{width:262px;border:1px solid #dde1e7;border-radius:5px;padding:5px;background:#fafbfc}
+.strip{display:grid;grid-template-columns:repeat(auto-fill,minmax(262px,1fr));gap:10px}
+.card{border:1px solid #dde1e7;border-radius:5px;padding:5px;background:#fafbfc}
 .card:target{outline:3px solid #1565c0}.card img{width:128px;height:128px;display:inline-block}
 .card .pics{display:flex;gap:2px}.card .step{font-weight:600;font-size:12px;margin:3px 0 1px}
 .line{font-size:12px;margin:2px 0;border-left:4px solid #ccc;padding-left:5px;word-wrap:break-word}
