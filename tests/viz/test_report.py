@@ -170,6 +170,20 @@ def test_a_trace_that_ends_early_still_renders(episode) -> None:
     assert cut[starts[2]]["node"] in text and "running at the end" in text
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("bad", [None, 42, "x<y>", [1, "a"], {"a": 1}])
+def test_fields_of_the_wrong_type_do_not_break_the_report(episode, bad) -> None:
+    """`harnesswam report` reads any file a user gives it: a field of any JSON type renders, escaped."""
+    records = episode["records"]
+    for kind in [*sorted({r["kind"] for r in records}), "*"]:
+        mutated = [
+            {**r, **{k: bad for k in r if k not in ("kind", "step", "t")}} if kind in ("*", r["kind"]) else r
+            for r in records
+        ]
+        page = Page(episode_html(mutated))
+        assert not page.all("script") and all(a["src"].startswith("data:image/") for a in page.all("img"))
+
+
 class RaisingWAM:
     """Holds still (zero actions) until its `fail_at`-th inference, which raises (a WAM server dying)."""
 

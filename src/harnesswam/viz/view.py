@@ -50,6 +50,10 @@ def strings(value: Any) -> tuple[str, ...]:
     return tuple(text(v) for v in value) if isinstance(value, list) else ()
 
 
+def items(value: Any) -> list[Any]:
+    return value if isinstance(value, list) else []
+
+
 @dataclass(frozen=True)
 class Attempt:
     """One attempt of a node, from its node_start to its node_end (None: the trace ended with it running)."""
@@ -226,7 +230,7 @@ def _facts(deltas: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, str], li
     facts: dict[tuple[str, str, str], list[FactChange]] = {}
     for r in deltas:
         step = integer(r.get("step"))
-        for f in r.get("facts") or []:
+        for f in items(r.get("facts")):
             if not isinstance(f, dict):
                 continue
             key = (text(f.get("subject")), text(f.get("predicate")), text(f.get("object")))
@@ -240,7 +244,7 @@ def _facts(deltas: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str, str], li
                 history[-1] = FactChange(last.step, last.value, last.status, change.confidence, evidence)
             else:
                 history.append(change)
-        for key in r.get("removed") or []:
+        for key in items(r.get("removed")):
             if isinstance(key, list) and len(key) == 3:
                 k = (text(key[0]), text(key[1]), text(key[2]))
                 facts.setdefault(k, []).append(FactChange(step, None, "", None, (), removed=True))
@@ -256,7 +260,7 @@ def _graph(records: Sequence[Mapping[str, Any]], attempts: Sequence[Attempt]) ->
     for r in records:
         if r.get("kind") == "projection":
             result = mapping(r.get("result"))
-            compiled = {text(n.get("id")): n for n in result.get("nodes") or [] if isinstance(n, dict)}
+            compiled = {text(n.get("id")): n for n in items(result.get("nodes")) if isinstance(n, dict)}
             known.update(compiled)
             if not nodes and result.get("status") == "executable":
                 nodes = dict(compiled)
@@ -323,7 +327,7 @@ def _moments(records: Sequence[Mapping[str, Any]], keyframes: Mapping[str, Any])
             entry = ("d-terminate", "error", f"{text(r.get('error'))}: {text(r.get('message'))}")
         if entry is not None:
             lines.setdefault(step, []).append(entry)
-    steps = sorted(set(lines) | {int(k[2:]) for k in keyframes if _KEYFRAME_ID.fullmatch(k)})
+    steps = sorted(set(lines) | {int(m.group(1)) for k in keyframes if (m := re.fullmatch(r"kf(\d+)", k))})
     return [Moment(s, f"kf{s}" if f"kf{s}" in keyframes else None, tuple(lines.get(s, ()))) for s in steps]
 
 
