@@ -65,18 +65,18 @@ def _check_image_size(size: int) -> None:
         )
 
 
-def _failures(enabled: bool, scale: float = 1.0) -> Any:
-    """The executor's failure injection: the default rates times `scale`, or none."""
+def _failures(enabled: bool, scale: float = 1.0, option: str = "--failure-scale") -> Any:
+    """The executor's failure injection: the default rates times `scale`, or none (`option` names the flag)."""
     from harnesswam.envs.tabletop.executor import FailureConfig
 
     if not 0.0 <= scale < float("inf"):  # also rejects NaN; checked whether or not failures are on
-        raise UserError(f"--failure-scale must be a non-negative number, got {scale}")
+        raise UserError(f"{option} must be a non-negative number, got {scale}")
     if not enabled:
         return FailureConfig.off()
     try:
         return FailureConfig.scaled(scale)
     except ValueError as exc:
-        raise UserError(f"--failure-scale {scale}: {exc}") from None
+        raise UserError(f"{option} {scale}: {exc}") from None
 
 
 def demos(
@@ -215,27 +215,16 @@ def write_video(
 def _render_episode(
     task_id: str, seed: int, path: Path, *, wrist: bool, failures: Any, image_size: int
 ) -> tuple[int, tuple[tuple[str, bool], ...]]:
-    import imageio.v2 as imageio
     from tqdm import tqdm
 
     from harnesswam.envs.tabletop.rollout import StepRecord, make_reference_episode, run_reference
+    from harnesswam.viz.video import mp4_writer
 
     episode, executor = make_reference_episode(task_id, seed, failures=failures, render=True, image_size=image_size)
     steps = 0
     bar = tqdm(desc="record", unit="frame", file=sys.stderr)
     try:
-        with imageio.get_writer(
-            path,
-            format="FFMPEG",
-            mode="I",
-            fps=20,
-            codec="libx264",
-            pixelformat="yuv420p",
-            quality=None,
-            macro_block_size=1,
-            ffmpeg_log_level="error",
-            output_params=["-crf", "20", "-preset", "veryfast"],
-        ) as video:
+        with mp4_writer(path) as video:
             for rec in run_reference(episode, executor, retries=DEMO_RETRIES if failures.enabled else 0):
                 if isinstance(rec, StepRecord):
                     frame = np.hstack([rec.obs.agent_rgb, rec.obs.wrist_rgb]) if wrist else rec.obs.agent_rgb

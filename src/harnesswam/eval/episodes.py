@@ -44,6 +44,8 @@ class EpisodeSpec:
             raise UserError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
         if self.ablation and self.ablation not in ABLATIONS:
             raise UserError(f"unknown ablation {self.ablation!r}; choose one of {', '.join(ABLATIONS)}")
+        if self.ablation and self.method in ("static-plan", "whole-task"):
+            raise UserError(f"the ablations ({self.ablation}) apply to harnesswam, not to the {self.method} baseline")
         if type(self.seed) is not int or not 0 <= self.seed < 2**32:
             raise UserError(f"seed must be an integer in 0..2**32-1, got {self.seed!r}")
 
@@ -55,7 +57,7 @@ class EpisodeOptions:
     image_size: int = 256  # camera resolution (the perception figures are measured at 256)
     failures: bool = True  # the scripted executor's injected failures on (at `failure_scale` x its default rates)
     failure_scale: float = 1.0
-    reasoner: str = "embedded"  # embedded | vlm (ignored by whole-task and the oracle)
+    reasoner: str = "embedded"  # embedded | vlm (whole-task and the oracle refuse vlm: `check_pair`)
     vlm: Any = None  # a manager.reasoners.vlm.VLMConfig when reasoner is "vlm"
     progress_checkpoint: Path | None = None  # None: the shipped tabletop checkpoint
     trace_dir: Path | None = None  # where each episode's trace goes (None: traces are kept in memory only)
@@ -69,8 +71,17 @@ class EpisodeOptions:
             raise UserError("the vlm reasoner needs a server: give --vlm-base-url and --vlm-model")
 
 
+def check_pair(spec: EpisodeSpec, options: EpisodeOptions) -> None:
+    """Refuse a reasoner the method would not use (never ignore a setting silently)."""
+    if options.reasoner == "vlm" and spec.method == "whole-task":
+        raise UserError("WAM + Whole Task asks no Task Manager: drop --reasoner vlm")
+    if options.reasoner == "vlm" and spec.method == ORACLE_METHOD:
+        raise UserError("the oracle upper bound has its own privileged reasoner: drop --reasoner vlm")
+
+
 def run_one(spec: EpisodeSpec, options: EpisodeOptions) -> EpisodeResult:
     """Run the episode `spec` under `options` (module docstring)."""
+    check_pair(spec, options)
     from harnesswam.envs.tabletop.env import make_tabletop
     from harnesswam.envs.tabletop.executor import ScriptedExecutor
     from harnesswam.runtime.baselines import make_runner
