@@ -156,5 +156,7 @@ def test_ctrl_c_during_run_leaves_a_complete_trace_and_no_video_or_report(tmp_pa
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, (proc.returncode, err)
     assert [p.name for p in (tmp_path / "out").iterdir()] == [TRACE], "no partial video, no report, no temporary file"
-    kinds = [r["kind"] for r in read_trace(trace)]
+    records = read_trace(trace)
+    kinds = [r["kind"] for r in records]
     assert kinds[-2:] == ["episode_end", "result"] and kinds.count("result") == 1
+    assert records[-1]["result"]["reason"].startswith("the episode was stopped (KeyboardInterrupt")

@@ -21,10 +21,14 @@ def run_episode(
 ) -> EpisodeResult:
     """Run one episode of `env` at `seed` under `harness` and score it with `judge`."""
     t0 = time.perf_counter()
-    outcome = None
+    outcome, started, stopped = None, False, ""
     try:
         obs = env.reset(seed=seed)
+        started = True
         outcome = harness.run(env, wam, obs)
+    except BaseException as exc:  # recorded in the result, then raised on
+        stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        raise
     finally:
         verdict = judge.verdict()
         status = outcome.status if outcome is not None else ExitStatus.ERROR
@@ -34,7 +38,7 @@ def run_episode(
             method=method,
             ablation=harness.config.ablation,
             status=status,
-            reason=outcome.reason if outcome is not None else "the episode did not start (reset failed)",
+            reason=outcome.reason if outcome is not None else _why_not(started, stopped),
             stages=dict(zip(verdict.names, verdict.stages, strict=True)),
             steps=outcome.steps if outcome is not None else 0,
             wall_time=time.perf_counter() - t0,
@@ -52,3 +56,10 @@ def trace_path(out: str | Path, task: str, seed: int, method: str, ablation: str
     """Where an episode's trace goes under `out`: one file per (task, seed, method, ablation)."""
     name = f"{task.replace('/', '__')}__s{seed}__{method}{'__' + ablation if ablation else ''}.trace.jsonl"
     return Path(out) / name
+
+
+def _why_not(started: bool, stopped: str) -> str:
+    """The reason of an episode the loop did not return from."""
+    if not started:
+        return f"the episode did not start (reset failed: {stopped or 'unknown'})"
+    return f"the episode was stopped ({stopped})"
