@@ -46,8 +46,8 @@ class EpisodeSpec:
             raise UserError(f"unknown ablation {self.ablation!r}; choose one of {', '.join(ABLATIONS)}")
         if self.ablation and self.method in ("static-plan", "whole-task"):
             raise UserError(f"the ablations ({self.ablation}) apply to harnesswam, not to the {self.method} baseline")
-        if type(self.seed) is not int or not 0 <= self.seed < 2**32:
-            raise UserError(f"seed must be an integer in 0..2**32-1, got {self.seed!r}")
+        if type(self.seed) is not int or not 0 <= self.seed < 2**63:
+            raise UserError(f"seed must be an integer in 0..2**63-1, got {self.seed!r}")
 
 
 @dataclass(frozen=True)

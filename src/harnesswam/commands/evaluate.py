@@ -1,0 +1,110 @@
+"""CLI command of the evaluation: `eval` (every method and ablation on matched seeds, results, tables)."""
+
+from __future__ import annotations
+
+import enum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from harnesswam.errors import UserError
+
+DEFAULT_SEED_START = 10_000  # evaluation seeds: past every seed the shipped estimator's data (2000-2099) and the
+# documented held-out sets (1000-1023, 3000-3033, 6000-6005) used
+DEFAULT_METHODS = "harnesswam,static-plan,whole-task,oracle-upper-bound"
+
+
+class Executor(enum.StrEnum):
+    """`eval.runner.EXECUTORS` (kept equal by a test)."""
+
+    LOCAL = "local"
+    PROCESS = "process"
+
+
+def register(app: typer.Typer) -> None:
+    """Add this area's commands to `app`."""
+    app.command(
+        "eval",
+        help="Evaluate methods and ablations on the tabletop suite on matched seeds; write results.jsonl, traces "
+        "and the paper's tables to --out (--resume continues an interrupted run).",
+    )(eval_command)
+
+
+def eval_command(
+    out: Annotated[Path, typer.Option("--out", help="Directory for results.jsonl, traces/ and tables/.")],
+    tasks: Annotated[str | None, typer.Option("--tasks", help="Comma-separated task ids (default: all).")] = None,
+    family: Annotated[str | None, typer.Option("--family", help="Only the tasks of one family.")] = None,
+    rollouts: Annotated[int, typer.Option("--rollouts", help="Rollouts per task; rollout r uses seed S + r.")] = 20,
+    seed_start: Annotated[
+        int, typer.Option("--seed-start", help="S, the first evaluation seed (disjoint from training seeds).")
+    ] = DEFAULT_SEED_START,
+    methods: Annotated[str, typer.Option("--methods", help="Comma-separated methods.")] = DEFAULT_METHODS,
+    ablations: Annotated[
+        str, typer.Option("--ablations", help="Ablations of harnesswam: none, all, or a comma-separated list.")
+    ] = "none",
+    ablation_rollouts: Annotated[
+        int | None, typer.Option("--ablation-rollouts", help="Rollouts per task per ablation (default: --rollouts).")
+    ] = None,
+    executor: Annotated[
+        Executor, typer.Option("--executor", help="local (serial) or process (a worker pool).")
+    ] = Executor.LOCAL,
+    workers: Annotated[int, typer.Option("--workers", help="Worker processes for --executor process.")] = 2,
+    image_size: Annotated[int, typer.Option("--image-size", help="Camera resolution (square).")] = 256,
+    failures: Annotated[
+        str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
+    ] = "default",
+    resume: Annotated[bool, typer.Option("--resume", help="Skip the episodes --out already holds.")] = False,
+) -> None:
+    """Run the evaluation and print its tables (every option is checked before any episode runs)."""
+    from harnesswam.commands.run import failure_option
+    from harnesswam.commands.sim import _check_image_size, _check_seed, select_tasks
+    from harnesswam.data.paths import check_output_path
+    from harnesswam.eval.episodes import EpisodeOptions, specs
+    from harnesswam.eval.runner import check_seeds, evaluate
+    from harnesswam.progress.checkpoint import load_checkpoint
+    from harnesswam.runtime.baselines import METHODS
+    from harnesswam.runtime.config import ABLATIONS
+
+    task_ids = select_tasks(tasks, family)
+    for name, value in (("--rollouts", rollouts), ("--workers", workers)):
+        if value < 1:
+            raise UserError(f"{name} must be a positive integer, got {value}")
+    ablation_rollouts = rollouts if ablation_rollouts is None else ablation_rollouts
+    if ablation_rollouts < 1:
+        raise UserError(f"--ablation-rollouts must be a positive integer, got {ablation_rollouts}")
+    _check_seed(seed_start, max(rollouts, ablation_rollouts))
+    _check_image_size(image_size)
+    chosen = _names(methods, METHODS, "--methods")
+    chosen_ablations = [] if ablations == "none" else list(ABLATIONS) if ablations == "all" else (
+        _names(ablations, tuple(ABLATIONS), "--ablations"))  # fmt: skip
+    enabled, scale = failure_option(failures)
+    path = check_output_path(out)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"--out {out} is a file; the results go into a directory")
+    seeds = list(range(seed_start, seed_start + rollouts))
+    ablation_seeds = list(range(seed_start, seed_start + ablation_rollouts))
+    check_seeds(sorted(set(seeds) | set(ablation_seeds)), load_checkpoint(None).training_seeds)
+    plan = specs(task_ids, seeds, chosen) + [s for s in specs(task_ids, ablation_seeds, [], chosen_ablations)]
+    options = EpisodeOptions(image_size, enabled, scale)
+    results = evaluate(plan, options, path, executor=executor.value, workers=workers, resume=resume)
+    from harnesswam.eval.report import write_tables
+
+    written = write_tables(results, path, chosen, chosen_ablations)
+    print(written["main.md"].read_text(encoding="utf-8"))
+    if "ablations.md" in written:
+        print(written["ablations.md"].read_text(encoding="utf-8"))
+    print(f"results: {path / 'results.jsonl'} ({len(results)} episodes)")
+    print(f"tables: {path / 'tables'}/")
+
+
+def _names(value: str, allowed: tuple[str, ...], option: str) -> list[str]:
+    names = [v.strip() for v in value.split(",") if v.strip()]
+    if not names:
+        raise UserError(f"{option} needs at least one name, got {value!r}")
+    unknown = [n for n in names if n not in allowed]
+    if unknown:
+        raise UserError(f"{option}: unknown {', '.join(map(repr, unknown))}; choose from {', '.join(allowed)}")
+    if len(set(names)) != len(names):
+        raise UserError(f"{option} names one twice: {value!r}")
+    return names
