@@ -335,9 +335,9 @@ class Harness:
             self._revise(ep, decision.reason or "the Task Manager asked for a revision")
 
     def _count_revision(self, ep: _Episode) -> None:
-        ep.revisions += 1
-        if ep.revisions > self.config.max_revisions:
+        if ep.revisions >= self.config.max_revisions:  # counted only once it is allowed to happen
             raise Terminated(f"more than {self.config.max_revisions} plan revisions (max_revisions)")
+        ep.revisions += 1
 
     # -- bookkeeping ----------------------------------------------------------------------------------------------
 
@@ -358,11 +358,11 @@ class Harness:
 
     def _ask(self, ep: _Episode, call: Callable[[], T], decision: bool = False) -> T:
         """One Task Manager call, timed, counted and bounded."""
-        ep.calls += 1
         if decision:
             ep.decisions += 1
             if ep.decisions > self.config.max_decisions:
                 raise BudgetExhausted(f"more than {self.config.max_decisions} Task Manager decisions (max_decisions)")
+        ep.calls += 1  # only a call that is made
         memory = ep.state.memory if ep.state is not None else None
         calls, bindings = (len(memory.calls()), len(memory.bindings())) if memory is not None else (0, 0)
         with self.trace.timer.part("manager"):
