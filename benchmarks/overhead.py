@@ -7,11 +7,14 @@ Runs the full method (`preset("harnesswam")`) on each (task, seed) on the real s
 (embedded reasoner, scripted executor with its default failures, shipped progress estimator), each episode writing
 its JSONL trace to disk, and reads the wall time per part from the trace's `episode_end.time`: `sim` (stepping and
 rendering), `wam`, `progress`, `manager`, `recovery` (the drive back, which is simulation) and `harness` (what is
-left: the loop, event detection, decisions' bookkeeping, trace writing). Two shares are printed per episode and
-pooled (sum over episodes of the overhead / sum of `total`):
+left: the loop, event detection, decisions' bookkeeping, trace writing). The trace's clock starts when the
+`Trace` is made, before `run_episode` resets the env, so `harness` also holds the reset (building the scene and
+rendering the first views: simulation); the time before the ``episode_start`` record is that reset, and is taken
+out of it here (column `reset`). Two shares are printed per episode and pooled (sum over episodes of the overhead
+/ sum of `total`):
 
-- `timer`: the trace's own `harness` part;
-- `strict`: `harness` plus the Task Manager's time outside its reasoner's inference (the `manager` part minus the
+- `timer`: the trace's `harness` part without the reset;
+- `strict`: that plus the Task Manager's time outside its reasoner's inference (the `manager` part minus the
   `latency_s` of the episode's `call` records: storing keyframes, applying decisions, recording calls).
 
 Target (issue 11): the pooled strict share <= 2 %. Exits 1 when it is missed. `--traces DIR` reads the traces
@@ -38,7 +41,9 @@ def shares(records: list[dict[str, Any]]) -> dict[str, float]:
     time_ = end["time"]
     inference = sum(r["call"]["latency_s"] for r in records if r["kind"] == "call")
     bookkeeping = max(0.0, time_["manager"] - inference)
-    return {**time_, "inference": inference, "timer": time_["harness"], "strict": time_["harness"] + bookkeeping}
+    reset = records[0]["t"]  # the clock ran from the Trace's making to episode_start: the env's reset
+    own = max(0.0, time_["harness"] - reset)
+    return {**time_, "reset": reset, "inference": inference, "timer": own, "strict": own + bookkeeping}
 
 
 def main() -> int:
@@ -77,7 +82,7 @@ def main() -> int:
         traces = [(f"{r.task.removeprefix('tabletop/')} s{r.seed}", r.records) for r in runs]
     print(f"machine: {machine()}\n")
 
-    parts = ("sim", "wam", "progress", "manager", "inference", "recovery", "timer", "strict", "total")
+    parts = ("reset", "sim", "wam", "progress", "manager", "inference", "recovery", "timer", "strict", "total")
     print("| episode | steps | " + " | ".join(f"{p} s" for p in parts) + " | timer share | strict share |")
     print("|---|---|" + "---|" * (len(parts) + 2))
     pooled = dict.fromkeys(parts, 0.0)
