@@ -1,17 +1,19 @@
 """Event-driven versus fixed-interval Task Manager calls on the same seeds: calls per episode and their ratio.
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/tm_calls.py [--tasks ID,ID] [--seeds 7100,7101,7102]
-        [--image-size 256] [--out DIR] [--threads 1] [--no-progress]
+        [--image-size 256] [--out DIR] [--threads 1] [--no-progress] [--traces DIR]
 
 Each (task, seed) is run twice on the real simulator, with the embedded reasoner, the scripted executor with its
 default failures (seeded with the episode seed, as the env) and the shipped progress estimator: the full method
 (`preset("harnesswam")`, the Task Manager asked at progress events) and `preset("wo-progress-events")` (asked every
 `periodic_steps` control steps, the preset's own value). Counted: Task Manager calls, every call the loop makes to
 the Task Manager (initialize, plan, acquire, decide, observe, verify_goal: the trace's `episode_end.calls`); the
-decide calls at events are shown on their own. SR_task is the judge's (every stage predicate holds at the end),
-with a 95 % Wilson interval. Target (issue 11): mean calls event-driven / fixed-interval <= 0.25, and no loss of
-SR_task (event-driven successes >= fixed-interval successes on the same episodes). Exits 1 when it is missed.
-Seeds 2000-2099 are the progress checkpoint's demonstrations and are refused.
+decide calls at events are shown on their own. SR_task is the judge's (every stage predicate holds at the end,
+whatever the loop's own exit status), with a 95 % Wilson interval. Everything is read off the episode traces, so
+`--traces DIR` recomputes the figures from the traces of an earlier run (its --out) without running. Target
+(issue 11): mean calls event-driven / fixed-interval <= 0.25, and no loss of SR_task (event-driven successes >=
+fixed-interval successes on the same (task, seed) pairs). Exits 1 when it is missed. Seeds 2000-2099 are the
+progress checkpoint's demonstrations and are refused.
 """
 
 from __future__ import annotations
@@ -68,17 +70,13 @@ def episode_plan(args: argparse.Namespace) -> tuple[list[str], list[int], Path]:
 
 @dataclass(frozen=True)
 class Run:
-    """One scored episode and its trace."""
+    """One scored episode and its trace (the one `Row.of` and `overhead.py` read)."""
 
     task: str
     seed: int
     preset: str
     result: Any  # harnesswam.types.EpisodeResult
     records: list[dict[str, Any]]  # the trace
-
-    @property
-    def end(self) -> dict[str, Any]:
-        return next(r for r in reversed(self.records) if r["kind"] == "episode_end")
 
 
 class Runner:
@@ -141,12 +139,50 @@ def machine() -> str:
     return f"{os.cpu_count()} cores, load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min)"
 
 
+@dataclass(frozen=True)
+class Row:
+    """What this benchmark reads off one episode trace."""
+
+    task: str
+    seed: int
+    ablation: str  # "" for the full method
+    calls: int  # Task Manager calls (episode_end.calls)
+    at_events: int  # decide calls at events (decision records)
+    steps: int
+    sr_task: bool  # the judge's: every stage predicate holds
+    status: str  # the loop's exit status
+
+    @classmethod
+    def of(cls, records: list[dict[str, Any]], where: str = "trace") -> Row:
+        result = next((r["result"] for r in reversed(records) if r["kind"] == "result"), None)
+        end = next((r for r in reversed(records) if r["kind"] == "episode_end"), None)
+        if result is None or end is None:
+            raise SystemExit(f"{where}: no episode_end and result records (the episode did not finish)")
+        decisions = sum(1 for r in records if r["kind"] == "decision")
+        stages = result["stages"]
+        return cls(result["task"], result["seed"], result["ablation"], end["calls"], decisions, result["steps"],
+                   bool(stages) and all(stages.values()), result["status"])  # fmt: skip
+
+
+def read_rows(directory: str) -> list[Row]:
+    """The rows of the event-driven and fixed-interval traces in `directory` (others are left out)."""
+    from harnesswam.runtime.config import preset
+    from harnesswam.runtime.trace import read_trace
+
+    wanted = {preset(name).ablation for name in METHODS.values()}
+    rows = [Row.of(read_trace(p), str(p)) for p in sorted(Path(directory).glob("*.trace.jsonl"))]
+    rows = [r for r in rows if r.ablation in wanted]
+    if not rows:
+        raise SystemExit(f"no trace of {sorted(METHODS.values())} (*.trace.jsonl) in {directory}")
+    return rows
+
+
 def main() -> int:
-    """Run, print the table and the totals; return 1 if the target is missed."""
+    """Run (or read) the episodes, print the table and the totals; return 1 if the target is missed."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_episode_options(parser)
+    parser.add_argument("--traces", default=None, help="read the traces in DIR (a run's --out) instead of running")
     args = parser.parse_args()
-    tasks, seeds, out = episode_plan(args)
 
     from harnesswam.runtime.config import preset
 
@@ -155,40 +191,51 @@ def main() -> int:
         f"Task Manager calls per episode: event-driven (preset harnesswam: at progress events) vs fixed-interval "
         f"(preset wo-progress-events: every periodic_steps = {every} control steps, the preset's value)\n"
         f"counted: every call of the loop to the Task Manager (initialize, plan, acquire, decide, observe, "
-        f"verify_goal; episode_end.calls); 'at events' = decide calls at events (decision records)\n"
-        f"{len(tasks)} tasks x seeds {seeds}, {args.image_size} px, embedded reasoner, scripted executor with its "
-        f"default failures, shipped progress estimator, torch threads {args.threads}; traces in {out}\n"
-        f"machine: {machine()}\n"
+        f"verify_goal; episode_end.calls); 'at events' = decide calls at events (decision records); SR_task = the "
+        f"judge's stage predicates all hold"
     )
     t0 = time.perf_counter()
-    runner = Runner(args.image_size, out, args.threads)
-    try:
-        jobs = [(task, seed, name) for task in tasks for seed in seeds for name in METHODS.values()]
-        runs = run_all(runner, jobs, not args.no_progress)
-    finally:
-        runner.close()
+    if args.traces:
+        rows = read_rows(args.traces)
+        print(f"{len(rows)} traces read from {args.traces}")
+    else:
+        tasks, seeds, out = episode_plan(args)
+        print(
+            f"{len(tasks)} tasks x seeds {seeds}, {args.image_size} px, embedded reasoner, scripted executor with its "
+            f"default failures, shipped progress estimator, torch threads {args.threads}; traces in {out}"
+        )
+        runner = Runner(args.image_size, out, args.threads)
+        try:
+            jobs = [(task, seed, name) for task in tasks for seed in seeds for name in METHODS.values()]
+            rows = [Row.of(r.records) for r in run_all(runner, jobs, not args.no_progress)]
+        finally:
+            runner.close()
+    print(f"machine: {machine()}\n")
 
+    label = {preset(name).ablation: lab for lab, name in METHODS.items()}
     print("| task | seed | method | calls | at events | steps | SR_task | status |")
     print("|---|---|---|---|---|---|---|---|")
-    label = {name: lab for lab, name in METHODS.items()}
-    for r in runs:
-        at_events = sum(1 for rec in r.records if rec["kind"] == "decision")
+    for r in rows:
         print(
-            f"| {r.task.removeprefix('tabletop/')} | {r.seed} | {label[r.preset]} | {r.end['calls']} | {at_events} | "
-            f"{r.result.steps} | {int(r.result.success)} | {r.result.status.value} |"
+            f"| {r.task.removeprefix('tabletop/')} | {r.seed} | {label[r.ablation]} | {r.calls} | {r.at_events} | "
+            f"{r.steps} | {int(r.sr_task)} | {r.status} |"
         )
-    mean, wins, n = {}, {}, len(tasks) * len(seeds)
-    for lab, name in METHODS.items():
-        mine = [r for r in runs if r.preset == name]
-        mean[lab] = sum(r.end["calls"] for r in mine) / len(mine)
-        wins[lab] = sum(r.result.success for r in mine)
+    by = {(label[r.ablation], r.task, r.seed): r for r in rows}
+    pairs = sorted({(t, s) for (_, t, s) in by if all((lab, t, s) in by for lab in METHODS)})
+    if not pairs:
+        raise SystemExit("no (task, seed) was run with both methods")
+    n, mean, wins = len(pairs), {}, {}
+    for lab in METHODS:
+        mine = [by[(lab, t, s)] for t, s in pairs]
+        mean[lab] = sum(r.calls for r in mine) / n
+        wins[lab] = sum(r.sr_task for r in mine)
     ratio = mean["event-driven"] / mean["fixed-interval"] if mean["fixed-interval"] else float("inf")
-    print(f"\n{2 * n} episodes in {time.perf_counter() - t0:.0f} s")
+    print(f"\n{n} (task, seed) pairs run with both methods; {time.perf_counter() - t0:.0f} s")
     for lab in METHODS:
         lo, hi = wilson(wins[lab], n)
         print(
             f"{lab:>14}: {mean[lab]:.1f} Task Manager calls per episode, SR_task {wins[lab]}/{n} = "
-            f"{wins[lab] / n:.2f} (95 % CI {lo:.2f}-{hi:.2f})"
+            f"{wins[lab] / n:.2f} (95 % Wilson interval {lo:.2f}-{hi:.2f})"
         )
     print(f"ratio of mean calls, event-driven / fixed-interval: {ratio:.3f} (target <= {TARGET_RATIO})")
     missed = []
