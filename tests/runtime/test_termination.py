@@ -156,7 +156,7 @@ def estimator() -> Iterator[ProgressEstimator]:
     import torch
 
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # a 2-core machine shared with other jobs: one thread is ~10x faster than two
+    torch.set_num_threads(1)  # on a shared 2-core machine one thread was 10x faster than two (measured)
     yield ProgressEstimator.load()
     torch.set_num_threads(threads)
 
