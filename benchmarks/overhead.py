@@ -7,13 +7,12 @@ Runs the full method (`preset("harnesswam")`) on each (task, seed) on the real s
 (embedded reasoner, scripted executor with its default failures, shipped progress estimator), each episode writing
 its JSONL trace to disk, and reads the wall time per part from the trace's `episode_end.time`: `sim` (stepping and
 rendering), `wam`, `progress`, `manager`, `recovery` (the drive back, which is simulation) and `harness` (what is
-left: the loop, event detection, decisions' bookkeeping, trace writing). The trace's clock starts when the
-`Trace` is made, before `run_episode` resets the env, so `harness` also holds the reset (building the scene and
-rendering the first views: simulation); the time before the ``episode_start`` record is that reset, and is taken
-out of it here (column `reset`). Two shares are printed per episode and pooled (sum over episodes of the overhead
-/ sum of `total`):
+left: the loop, event detection, decisions' bookkeeping, trace writing). `run_episode` counts the env's reset
+(building the scene and rendering the first views) as `sim`; column `reset` shows it (the time before the
+``episode_start`` record). Two shares are printed per episode and pooled (sum over episodes of the overhead / sum
+of `total`):
 
-- `timer`: the trace's `harness` part without the reset;
+- `timer`: the trace's `harness` part;
 - `strict`: that plus the Task Manager's time outside its reasoner's inference (the `manager` part minus the
   `latency_s` of the episode's `call` records: storing keyframes, applying decisions, recording calls).
 
@@ -41,8 +40,8 @@ def shares(records: list[dict[str, Any]]) -> dict[str, float]:
     time_ = end["time"]
     inference = sum(r["call"]["latency_s"] for r in records if r["kind"] == "call")
     bookkeeping = max(0.0, time_["manager"] - inference)
-    reset = records[0]["t"]  # the clock ran from the Trace's making to episode_start: the env's reset
-    own = max(0.0, time_["harness"] - reset)
+    reset = records[0]["t"]  # the clock ran from the Trace's making to episode_start: the env's reset (in sim)
+    own = time_["harness"]
     return {**time_, "reset": reset, "inference": inference, "timer": own, "strict": own + bookkeeping}
 
 

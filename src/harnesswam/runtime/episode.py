@@ -23,7 +23,8 @@ def run_episode(
     t0 = time.perf_counter()
     outcome, started, stopped = None, False, ""
     try:
-        obs = env.reset(seed=seed)
+        with harness.trace.timer.part("sim"):  # building the scene and rendering the first views
+            obs = env.reset(seed=seed)
         started = True
         outcome = harness.run(env, wam, obs)
     except BaseException as exc:  # recorded in the result, then raised on
