@@ -248,7 +248,7 @@ class EpisodeResult:
     stages: Mapping[str, bool]  # stage name -> reached, in the task's stage order
     steps: int  # control steps executed
     wall_time: float  # seconds
-    manager_calls: int  # Task Manager calls (decide, plan, verify_goal)
+    manager_calls: int  # Task Manager calls (initialize, plan, acquire, decide, observe, verify_goal)
     recoveries: int
     replans: int
     trace: str | None = None  # path of the episode trace, if one was written
@@ -282,6 +282,7 @@ class EpisodeResult:
 
     @property
     def success(self) -> bool:
+        """The loop's own verdict (status success). Scores use the judge's stages instead (`eval.metrics`)."""
         return self.status is ExitStatus.SUCCESS
 
     def to_json(self) -> dict[str, Any]:
