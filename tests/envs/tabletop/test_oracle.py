@@ -232,7 +232,7 @@ def test_the_oracle_solves_occlusion_search_knowing_the_hidden_drawer_from_the_s
     assert result.status is ExitStatus.SUCCESS, result.reason
     assert all(result.stages.values()) and result.recoveries == 0 and result.replans == 0
     ((obj, drawer),) = hidden["drawers"].items()
-    initial = next(r for r in records if r["kind"] == "belief")
+    initial = next(r for r in records if r["kind"] == "belief_delta")  # the initial belief, from initialize
     assert initial["step"] == 0 and any(
         f["subject"] == obj and f["predicate"] == "in" and f["object"] == drawer and f["value"] is True
         for f in initial["facts"]
