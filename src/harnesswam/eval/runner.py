@@ -98,15 +98,20 @@ def _pool(todo: Sequence[EpisodeSpec], options: EpisodeOptions, workers: int, lo
     """Run `todo` on `workers` fresh processes (spawned: each builds its own renderer), appending as they end."""
     context = multiprocessing.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures = {pool.submit(run_one, spec, options): spec for spec in todo}
+        futures = {pool.submit(_run_json, spec, options): spec for spec in todo}
         try:
             for future in cf.as_completed(futures):
-                log.append(future.result())
+                log.append(EpisodeResult.from_json(future.result()))
                 bar.update()
         except BaseException:
             for future in futures:
                 future.cancel()
             raise
+
+
+def _run_json(spec: EpisodeSpec, options: EpisodeOptions) -> dict:
+    """`run_one` in a worker; the result crosses back as its JSON record."""
+    return run_one(spec, options).to_json()
 
 
 def _with_traces(options: EpisodeOptions, trace_dir: Path) -> EpisodeOptions:
