@@ -38,7 +38,7 @@ from harnesswam.runtime.config import HarnessConfig
 from harnesswam.runtime.harness import Harness
 from harnesswam.runtime.planning import FixedPlan
 from harnesswam.runtime.run import LoopOutcome
-from harnesswam.runtime.trace import TRACE_FORMAT, Trace
+from harnesswam.runtime.trace import Trace
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.types import Decision, DecisionKind, Event, EventKind, ExitStatus, Observation, Outcome
 from harnesswam.wam.base import WAM
@@ -79,17 +79,7 @@ class WholeTask:
 
     def run(self, env: Env, wam: WAM, obs: Observation) -> LoopOutcome:
         trace, timer, node = self.trace, self.trace.timer, "task"
-        trace.write(
-            "episode_start",
-            obs.step,
-            format=TRACE_FORMAT,
-            task=env.task_id,
-            budget=env.step_budget,
-            instruction=env.instruction,
-            ablation="",
-            planner=self.planner,
-        )
-        trace.frame(obs, None, None)
+        trace.start(env, obs, "", self.planner)
         trace.keyframe(obs)
         status, reason = ExitStatus.BUDGET, "WAM + Whole Task runs for the whole task budget"
         try:

@@ -25,7 +25,7 @@ from harnesswam.progress.base import ProgressEstimate, ProgressModel
 from harnesswam.runtime.components import Components, components_for
 from harnesswam.runtime.config import HarnessConfig
 from harnesswam.runtime.run import LoopOutcome, Run, event_record
-from harnesswam.runtime.trace import TRACE_FORMAT, Trace
+from harnesswam.runtime.trace import Trace
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.state.memory import AttemptOutcome
 from harnesswam.state.nodes import Node, NodeKind
@@ -70,17 +70,7 @@ class Harness:
         """One episode from its first observation `obs`. Whatever a component raises ends the episode with status
         error (the trace records the exception and its traceback); only interrupts propagate."""
         run = self.current = Run(env, wam, obs, self.trace, self.config)
-        self.trace.write(
-            "episode_start",
-            obs.step,
-            format=TRACE_FORMAT,
-            task=env.task_id,
-            budget=env.step_budget,
-            instruction=env.instruction,
-            ablation=self.config.ablation,
-            planner=self.planner.name,
-        )
-        self.trace.frame(obs, None, None)
+        self.trace.start(env, obs, self.config.ablation, self.planner.name)
         status, reason = ExitStatus.ERROR, "interrupted"
         try:
             status, reason = self._episode(run)

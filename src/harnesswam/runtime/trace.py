@@ -75,6 +75,12 @@ class Monitor(Protocol):
         """A trace record, as written."""
         ...
 
+    def start(self, env: Any, obs: Observation, ablation: str, planner: str) -> None:
+        """The ``episode_start`` record of an episode of `env` (an `Env`), and its first frame to the monitors."""
+        self.write("episode_start", obs.step, format=TRACE_FORMAT, task=env.task_id, budget=env.step_budget,
+                   instruction=env.instruction, ablation=ablation, planner=planner)  # fmt: skip
+        self.frame(obs, None, None)
+
     def frame(self, obs: Observation, estimate: ProgressEstimate | None, node: str | None) -> None:
         """An observation the loop stepped to, the progress estimate made on it and the active node."""
         ...
@@ -113,6 +119,12 @@ class Trace:
             self._file.flush()
         for monitor in self.monitors:
             monitor.record(record)
+
+    def start(self, env: Any, obs: Observation, ablation: str, planner: str) -> None:
+        """The ``episode_start`` record of an episode of `env` (an `Env`), and its first frame to the monitors."""
+        self.write("episode_start", obs.step, format=TRACE_FORMAT, task=env.task_id, budget=env.step_budget,
+                   instruction=env.instruction, ablation=ablation, planner=planner)  # fmt: skip
+        self.frame(obs, None, None)
 
     def frame(self, obs: Observation, estimate: ProgressEstimate | None, node: str | None) -> None:
         """Show `obs` to the monitors (nothing is written)."""
