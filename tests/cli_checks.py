@@ -28,3 +28,14 @@ def _reject_constant(token: str) -> None:
 def strict_json(text: str) -> Any:
     """Parse JSON as a strict parser would: NaN and Infinity are errors."""
     return json.loads(text, parse_constant=_reject_constant)
+
+
+def default_signals() -> None:
+    """`preexec_fn` for a CLI subprocess a test interrupts: SIGINT and SIGTERM unblocked and at their defaults, as a
+    shell gives them. A child inherits the test process's dispositions and mask, and a test worker may hold SIGINT
+    ignored or blocked (then Python installs no KeyboardInterrupt handler and the signal never arrives)."""
+    import signal
+
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cli_checks import one_line_error
+from cli_checks import default_signals, one_line_error
 from harnesswam.cli import main
 from harnesswam.runtime.trace import read_trace
 from harnesswam.viz.report import episode_html
@@ -145,6 +145,7 @@ def test_ctrl_c_during_run_leaves_a_complete_trace_and_no_video_or_report(tmp_pa
         stderr=subprocess.PIPE,
         text=True,
         env=os.environ | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+        preexec_fn=default_signals,
     )
     deadline = time.monotonic() + 600
     trace = tmp_path / "out" / TRACE

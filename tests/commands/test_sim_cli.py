@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cli_checks import one_line_error, strict_json
+from cli_checks import default_signals, one_line_error, strict_json
 from harnesswam.cli import main
 from harnesswam.data.lerobot import LeRobotDataset, read_video
 from harnesswam.envs.tabletop.rollout import motor_order
@@ -176,6 +176,7 @@ def _terminate_when_temp_appears(
         stderr=subprocess.PIPE,
         text=True,
         env=os.environ | {"MUJOCO_GL": "egl"},
+        preexec_fn=default_signals,
     )
     deadline = time.monotonic() + 60
     while not list(workdir.rglob(pattern)):

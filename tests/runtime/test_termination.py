@@ -50,7 +50,17 @@ TASKS = (  # one task per family
     "tabletop/sequence-first-back-v0",
 )
 IMAGE = 64
-PROFILE = CapabilityProfile.scripted_tabletop()
+
+
+def _without_budgets(profile: CapabilityProfile) -> CapabilityProfile:
+    """The profile with no per-primitive budgets, so the drawn `default_node_budget` is every node's T_k."""
+    doc = profile.to_json()
+    for spec in doc["primitives"].values():
+        spec.pop("budget", None)
+    return CapabilityProfile.from_json(doc)
+
+
+PROFILE = _without_budgets(CapabilityProfile.scripted_tabletop())
 EXAMPLES = 16  # drawn examples, besides the explicit ones
 
 
