@@ -12,22 +12,14 @@ Attempts cut off by the step cap or the task budget are not counted (their outco
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from collections import Counter
 
+from harnesswam.eval.metrics import wilson
+
 KIND_OPS = {"missed_grasp": ("pick",), "drop": ("place",), "partial_open": ("open",), "stall": None}  # None: any
 CUT = ("timeout", "budget")
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion k/n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p, d = k / n, 1 + z * z / n
-    centre, half = (p + z * z / (2 * n)) / d, z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def main() -> int:

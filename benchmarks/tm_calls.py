@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from failure_rates import wilson
+from harnesswam.eval.metrics import wilson
 
 DEFAULT_TASKS = (  # one per family
     "tabletop/transfer-bin-v0",

@@ -20,8 +20,6 @@ of them.
 
 from __future__ import annotations
 
-import traceback
-
 from harnesswam.envs.base import Env
 from harnesswam.errors import UserError
 from harnesswam.manager.manager import TaskManager
@@ -108,25 +106,10 @@ class WholeTask:
             trace.write("node_end", obs.step, node=node, outcome="done", failure=None, reason=reason)
         except Exception as exc:  # the WAM or the env failed: status error, a complete trace
             status, reason = ExitStatus.ERROR, f"{type(exc).__name__}: {exc}"
-            trace.write(
-                "error",
-                obs.step,
-                error=type(exc).__name__,
-                message=str(exc)[:2000],
-                traceback=traceback.format_exc(limit=20)[-8000:],
-            )
+            trace.error(obs.step, exc)
         finally:
             trace.keyframe(obs)
-            trace.write(
-                "episode_end",
-                obs.step,
-                status=status.value,
-                reason=reason,
-                calls=0,
-                recoveries=0,
-                revisions=0,
-                time=timer.summary(),
-            )
+            trace.end(obs.step, status.value, reason, 0, 0, 0)
         return LoopOutcome(status, reason, obs.step, 0, 0, 0, None)
 
 

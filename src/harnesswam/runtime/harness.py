@@ -13,7 +13,6 @@ attempts per node (`max_attempts`) are bounded, and a graph grows only by revisi
 
 from __future__ import annotations
 
-import traceback
 from collections import deque
 from collections.abc import Sequence
 from typing import Any, TypeVar
@@ -78,24 +77,9 @@ class Harness:
             status, reason = end.status, end.reason
         except Exception as exc:  # a component failed: the episode ends in error, with a complete trace
             status, reason = ExitStatus.ERROR, f"{type(exc).__name__}: {exc}"
-            self.trace.write(
-                "error",
-                run.obs.step,
-                error=type(exc).__name__,
-                message=str(exc)[:2000],
-                traceback=traceback.format_exc(limit=20)[-8000:],
-            )
+            self.trace.error(run.obs.step, exc)
         finally:
-            self.trace.write(
-                "episode_end",
-                run.obs.step,
-                status=status.value,
-                reason=reason,
-                calls=run.calls,
-                recoveries=run.recoveries,
-                revisions=run.revisions,
-                time=self.trace.timer.summary(),
-            )
+            self.trace.end(run.obs.step, status.value, reason, run.calls, run.recoveries, run.revisions)
         return run.outcome(status, reason)
 
     # -- Algorithm 1 ----------------------------------------------------------------------------------------------

@@ -75,12 +75,6 @@ class Monitor(Protocol):
         """A trace record, as written."""
         ...
 
-    def start(self, env: Any, obs: Observation, ablation: str, planner: str) -> None:
-        """The ``episode_start`` record of an episode of `env` (an `Env`), and its first frame to the monitors."""
-        self.write("episode_start", obs.step, format=TRACE_FORMAT, task=env.task_id, budget=env.step_budget,
-                   instruction=env.instruction, ablation=ablation, planner=planner)  # fmt: skip
-        self.frame(obs, None, None)
-
     def frame(self, obs: Observation, estimate: ProgressEstimate | None, node: str | None) -> None:
         """An observation the loop stepped to, the progress estimate made on it and the active node."""
         ...
@@ -119,6 +113,18 @@ class Trace:
             self._file.flush()
         for monitor in self.monitors:
             monitor.record(record)
+
+    def error(self, step: int, exc: BaseException) -> None:
+        """An ``error`` record of `exc` (call inside its ``except``: the traceback is the current one)."""
+        import traceback
+
+        self.write("error", step, error=type(exc).__name__, message=str(exc)[:2000],
+                   traceback=traceback.format_exc(limit=20)[-8000:])  # fmt: skip
+
+    def end(self, step: int, status: str, reason: str, calls: int, recoveries: int, revisions: int) -> None:
+        """The ``episode_end`` record, with the time per part of the loop."""
+        self.write("episode_end", step, status=status, reason=reason, calls=calls, recoveries=recoveries,
+                   revisions=revisions, time=self.timer.summary())  # fmt: skip
 
     def start(self, env: Any, obs: Observation, ablation: str, planner: str) -> None:
         """The ``episode_start`` record of an episode of `env` (an `Env`), and its first frame to the monitors."""

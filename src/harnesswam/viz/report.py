@@ -247,29 +247,45 @@ def _graph_table(view: EpisodeView) -> str:
     if not view.graph:
         return '<p class="note">no plan in this trace</p>'
     rows = "".join(
-        f"<tr><td>{escape(n.id)}</td><td>{escape(n.op)}</td><td>{escape(n.kind)}</td><td>{escape(', '.join(n.deps))}"
-        f"</td><td>{escape(n.prompt)}</td><td>{escape(n.status)}</td><td>{n.attempts}</td></tr>"
+        _row(
+            escape(n.id),
+            escape(n.op),
+            escape(n.kind),
+            escape(", ".join(n.deps)),
+            escape(n.prompt),
+            escape(n.status),
+            n.attempts,
+        )
         for n in view.graph
     )
-    return (
-        "<table><tr><th>node</th><th>op</th><th>kind</th><th>deps</th><th>prompt</th><th>status</th>"
-        f"<th>attempts</th></tr>{rows}</table>"
-    )
+    return _table(("node", "op", "kind", "deps", "prompt", "status", "attempts"), rows)
 
 
 def _bindings(view: EpisodeView) -> str:
     if not view.bindings:
         return '<p class="note">no binding in this trace</p>'
     rows = "".join(
-        f"<tr><td>{b['step']}</td><td>?{escape(text(b.get('variable', b.get('var'))))}</td>"
-        f"<td>{escape(text(b.get('entity')) or '(unbound)')}</td><td>{escape(text(b.get('source')))}</td>"
-        f"<td>{_evidence(view, strings(b.get('evidence')))}</td><td>{escape(text(b.get('reason')))}</td></tr>"
+        _row(
+            b["step"],
+            "?" + escape(text(b.get("variable", b.get("var")))),
+            escape(text(b.get("entity")) or "(unbound)"),
+            escape(text(b.get("source"))),
+            _evidence(view, strings(b.get("evidence"))),
+            escape(text(b.get("reason"))),
+        )
         for b in view.bindings
     )
-    return (
-        "<table><tr><th>step</th><th>variable</th><th>entity</th><th>source</th><th>evidence</th>"
-        f"<th>reason</th></tr>{rows}</table>"
-    )
+    return _table(("step", "variable", "entity", "source", "evidence", "reason"), rows)
+
+
+def _table(head: tuple[str, ...], rows: str) -> str:
+    """A table with header cells `head` (markup-free literals) over `rows` (already built <tr> elements)."""
+    return "<table><tr>" + "".join(f"<th>{h}</th>" for h in head) + f"</tr>{rows}</table>"
+
+
+def _row(*cells: Any) -> str:
+    """One <tr> of cells that are already escaped markup (or numbers)."""
+    return "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>"
 
 
 def _value(v: Any) -> str:
@@ -298,7 +314,7 @@ def _belief(view: EpisodeView) -> str:
         '<p class="note">Each change: @step, the value, its status (observed / inferred / unknown), the confidence'
         " and the evidence keyframes (links to their images); repeated sightings extend the evidence.</p>"
     )
-    return f"{note}<table><tr><th>subject</th><th>predicate</th><th>object</th><th>changes</th></tr>{rows}</table>"
+    return note + _table(("subject", "predicate", "object", "changes"), rows)
 
 
 def _calls(view: EpisodeView) -> str:
@@ -310,16 +326,21 @@ def _calls(view: EpisodeView) -> str:
         tokens = "/".join(text(c.get(k)) or "–" for k in ("prompt_tokens", "completion_tokens"))
         extra = "; ".join(strings(c.get("errors")) + ((text(c.get("fallback")),) if c.get("fallback") else ()))
         rows.append(
-            f"<tr><td>{text(c.get('index'))}</td><td>{c['step']}</td><td>{escape(text(c.get('kind')))}</td>"
-            f"<td>{escape(text(c.get('reasoner')))}</td><td>{'' if latency is None else f'{latency:.3f} s'}"
-            f"</td><td>{escape(tokens)}</td><td>{text(c.get('attempts'))}</td><td>{escape(extra)}</td></tr>"
+            _row(
+                text(c.get("index")),
+                c["step"],
+                escape(text(c.get("kind"))),
+                escape(text(c.get("reasoner"))),
+                "" if latency is None else f"{latency:.3f} s",
+                escape(tokens),
+                text(c.get("attempts")),
+                escape(extra),
+            )
         )
     total = sum(number(c.get("latency_s")) or 0.0 for c in view.calls)
-    return (
-        f"<details><summary>{len(view.calls)} calls, {total:.2f} s in all</summary><table><tr><th>#</th>"
-        "<th>step</th><th>kind</th><th>reasoner</th><th>latency</th><th>tokens (prompt/completion)</th>"
-        f"<th>attempts</th><th>errors, fallback</th></tr>{''.join(rows)}</table></details>"
-    )
+    head = ("#", "step", "kind", "reasoner", "latency", "tokens (prompt/completion)", "attempts", "errors, fallback")
+    summary = f"<summary>{len(view.calls)} calls, {total:.2f} s in all</summary>"
+    return f"<details>{summary}{_table(head, ''.join(rows))}</details>"
 
 
 def _errors(view: EpisodeView) -> str:
