@@ -1,7 +1,8 @@
 """Median CPU latency of one progress estimate (batch 1, L = 5, two 256x256 views), measured in one run.
 
-Prints two figures: ``estimate`` encodes all 2 x L frames of the window; ``push`` is the streaming form the
-runtime uses (a rolling feature cache, so only the newest frame pair is encoded per step).
+Prints three figures: ``estimate`` encodes all 2 x L frames of the window; ``push`` is the streaming form the
+runtime uses (a rolling feature cache, so only the newest frame pair is encoded per step, on TorchScript traces);
+``push_eager`` is the same call on the eager module (``trace=False``), so the traces' gain is measured in one run.
 
     .venv/bin/python benchmarks/progress_bench.py [--ckpt PATH] [--threads 1] [--iters 200]
 """
@@ -55,6 +56,9 @@ def main() -> int:
     estimate_ms = _median_ms(lambda: est.estimate(window, prompt), args.iters)
     est.reset(prompt)
     push_ms = _median_ms(lambda: est.push(obs), args.iters)
+    eager = ProgressEstimator.load(args.ckpt, trace=False)
+    eager.reset(prompt)
+    push_eager_ms = _median_ms(lambda: eager.push(obs), args.iters)
     cfg = est.config
     print(
         json.dumps(
@@ -67,6 +71,7 @@ def main() -> int:
                 "window": cfg.window,
                 "estimate_ms_median": round(estimate_ms, 2),
                 "push_ms_median": round(push_ms, 2),
+                "push_eager_ms_median": round(push_eager_ms, 2),
                 "target_ms": TARGET_MS,
                 "meets_target": max(estimate_ms, push_ms) <= TARGET_MS,
             }

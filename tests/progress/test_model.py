@@ -117,13 +117,18 @@ def _obs(frame, step):
 
 
 def test_streaming_push_matches_batched_estimate(tmp_path):
-    est = ProgressEstimator.load(_checkpoint(tmp_path, _model()))
+    ckpt = _checkpoint(tmp_path, _model())
+    est = ProgressEstimator.load(ckpt)
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 255, size=(9, 2, 48, 48, 3), dtype=np.uint8)
     prompt = "Pick up the  red cube"
     est.reset(prompt)
     pushed = [est.push(_obs(frames[t], t)) for t in range(9)]
     assert [e.step for e in pushed] == list(range(1, 10))
+    assert {key[0] for key in est._traced} == {"encode", "heads"}  # push ran the traces, estimate runs eager
+    eager = ProgressEstimator.load(ckpt, trace=False)
+    eager.reset(prompt)
+    assert [eager.push(_obs(frames[t], t)) for t in range(9)] == pushed  # the traces change no output bit
     for t in (0, 2, 8):
         window = frames[max(0, t - 4) : t + 1]
         p, c, bins = est.estimate(window, prompt)

@@ -1,7 +1,11 @@
 """Inference with F_phi on CPU: batched ``estimate`` and the streaming ``reset``/``push`` used by the fast loop.
 
 The streaming form keeps a rolling cache of per-frame features, so each new step encodes only the newest pair of
-views; the first estimates of a skill repeat its first frame, exactly as in training.
+views; the first estimates of a skill repeat its first frame, exactly as in training. It runs TorchScript traces of
+the network (traced on the first step of each input shape, then frozen): the same operators as the eager module
+without Python's per-layer overhead, which on a step's single frame pair is most of the cost (the shipped checkpoint:
+the temporal Transformer 4.4 -> 2.1 ms, outputs bit-identical; `benchmarks/progress_bench.py`). A SigLIP encoder
+(a transformers model) stays eager, as does everything with ``trace=False``; the batched `estimate` is always eager.
 
 Streaming inference runs on one torch thread by default (`threads`): each step is one small frame pair, so more
 threads only add synchronisation, and beside a simulator on a 2-core machine they oversubscribe the cores (one
@@ -12,9 +16,11 @@ process, so `push` sets it for its own call and restores it after.
 from __future__ import annotations
 
 import contextlib
+import warnings
 from collections import deque
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +28,7 @@ from harnesswam._optional import require
 from harnesswam.errors import UserError
 from harnesswam.progress.base import ProgressEstimate, ProgressModel
 from harnesswam.progress.checkpoint import LoadedCheckpoint, load_checkpoint
+from harnesswam.progress.kinds import EncoderKind
 from harnesswam.progress.text import MiniLMEmbedder, canonical_prompt
 from harnesswam.types import Observation
 
@@ -33,10 +40,11 @@ __all__ = ["ProgressEstimate", "ProgressEstimator", "ProgressModel"]
 class ProgressEstimator(ProgressModel):
     """A loaded progress model with a prompt-embedding cache and a streaming frame cache (a `ProgressModel`)."""
 
-    def __init__(self, loaded: LoadedCheckpoint, threads: int | None = 1) -> None:
+    def __init__(self, loaded: LoadedCheckpoint, threads: int | None = 1, trace: bool = True) -> None:
         if threads is not None and (type(threads) is not int or threads < 1):
             raise UserError(f"progress estimator: threads must be a positive integer or None, got {threads!r}")
         self.threads = threads  # torch threads for push (None: leave torch's setting as it is)
+        self.trace = trace  # push runs TorchScript traces of the network (module docstring)
         self.model = loaded.model.eval()
         self.record = loaded.record
         self.config = loaded.model.config
@@ -48,11 +56,12 @@ class ProgressEstimator(ProgressModel):
         self._text: torch.Tensor | None = None
         self._cache: deque[torch.Tensor] = deque(maxlen=self.config.window)
         self._steps = 0
+        self._traced: dict[tuple[Any, ...], Any] = {}  # (part, input shape, dtype) -> frozen TorchScript module
 
     @classmethod
-    def load(cls, path: Path | str | None = None, threads: int | None = 1) -> ProgressEstimator:
-        """Load a checkpoint; None loads the shipped tabletop checkpoint. `threads`: see the module docstring."""
-        return cls(load_checkpoint(None if path is None else Path(path)), threads)
+    def load(cls, path: Path | str | None = None, threads: int | None = 1, trace: bool = True) -> ProgressEstimator:
+        """Load a checkpoint; None loads the shipped tabletop checkpoint. `threads`, `trace`: the module docstring."""
+        return cls(load_checkpoint(None if path is None else Path(path)), threads, trace)
 
     @property
     def window(self) -> int:
@@ -116,21 +125,68 @@ class ProgressEstimator(ProgressModel):
         """Add the newest observation (both views) and estimate progress over the last L steps."""
         if self._text is None:
             raise UserError("call reset(prompt) before push(obs)")
-        views = np.stack([obs.agent_rgb, obs.wrist_rgb])[None]  # (1, V, H, W, 3)
+        views = torch.from_numpy(np.ascontiguousarray(np.stack([obs.agent_rgb, obs.wrist_rgb])[None]))
         with torch.no_grad(), _torch_threads(self.threads):
-            feat = self.model.encode_frames(torch.from_numpy(np.ascontiguousarray(views)))[0]
+            encode: Any = _Encode(self.model)
+            if self.trace and _traceable(self.model):
+                encode = self._traced_part("encode", encode, views)
+            feat = encode(views)[0]
             if not self._cache:
                 self._cache.extend([feat] * self.window)
             else:
                 self._cache.append(feat)
-            out = self.model(torch.stack(list(self._cache))[None], self._text)
+            feats = torch.stack(list(self._cache))[None]
+            heads: Any = _Heads(self.model)
+            if self.trace:
+                heads = self._traced_part("heads", heads, feats, self._text)
+            progress, completion_logit, bin_logits = heads(feats, self._text)
         self._steps += 1
         return ProgressEstimate(
-            progress=float(out.progress[0]),
-            completion=float(out.completion[0]),
-            bins=tuple(float(v) for v in out.bins[0]),
+            progress=float(progress[0]),
+            completion=float(torch.sigmoid(completion_logit)[0]),
+            bins=tuple(float(v) for v in torch.softmax(bin_logits, dim=-1)[0]),
             step=self._steps,
         )
+
+    def _traced_part(self, part: str, module: Any, *inputs: torch.Tensor) -> Any:
+        """The frozen trace of `module` for inputs of these shapes and dtypes (traced on first use)."""
+        key = (part, *((tuple(x.shape), x.dtype) for x in inputs))
+        traced = self._traced.get(key)
+        if traced is None:
+            with warnings.catch_warnings():
+                # Shape checks in the modules become constants of the trace, which is what a per-shape trace wants.
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                traced = torch.jit.freeze(torch.jit.trace(module.eval(), inputs, check_trace=False))
+            self._traced[key] = traced
+        return traced
+
+
+class _Encode(torch.nn.Module):
+    """``ProgressNet.encode_frames`` as a module, for tracing."""
+
+    def __init__(self, net: Any) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        return self.net.encode_frames(frames)
+
+
+class _Heads(torch.nn.Module):
+    """``ProgressNet.forward`` returning its three raw heads as a tuple, for tracing."""
+
+    def __init__(self, net: Any) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, feats: torch.Tensor, text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        out = self.net(feats, text)
+        return out.progress, out.completion_logit, out.bin_logits
+
+
+def _traceable(net: Any) -> bool:
+    """Whether the network's image encoder is one of ours (traced); SigLIP's transformers model stays eager."""
+    return net.config.encoder.kind in (EncoderKind.CNN, EncoderKind.MOBILENET)
 
 
 @contextlib.contextmanager
