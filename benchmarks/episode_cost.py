@@ -2,6 +2,7 @@
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/episode_cost.py [--tasks ID,ID] [--seed 10000]
         [--methods harnesswam,static-plan,whole-task,oracle-upper-bound] [--sizes 256/256,128/256] [--speedup 1.8]
+        [--ablation-rollouts 10]
 
 Runs each (task, method) once per resolution setting ``STREAM/VIEW`` (every step's camera resolution / the Task
 Manager's view resolution; `eval.episodes.EpisodeOptions`), in this one process, through the same
@@ -12,7 +13,8 @@ count), wam, progress (the progress model), manager (the Task Manager) and harne
 trace writing).
 
 The projection: the full-suite evaluation of issue 12 (every task, 20 rollouts for each of the four methods and
-10 for each of the five ablations of HarnessWAM, which cost what HarnessWAM does) from the mean episode time of
+`--ablation-rollouts` (10) for each of the five ablations of HarnessWAM, which cost what HarnessWAM does; the four
+methods' share alone is printed too) from the mean episode time of
 each method over the sampled tasks, on 2 workers at `--speedup` (what `eval_throughput.py` measures). Target: the
 projection of the last setting <= 2 hours; exits 1 when it is missed. The default tasks are one per family.
 """
@@ -68,6 +70,7 @@ def main() -> int:
     parser.add_argument("--methods", default=METHODS)
     parser.add_argument("--sizes", default="256/256,128/256", help="STREAM/VIEW settings, comma-separated")
     parser.add_argument("--speedup", type=float, default=1.8, help="2-worker speed-up assumed by the projection")
+    parser.add_argument("--ablation-rollouts", type=int, default=ABLATION_ROLLOUTS, help="rollouts per ablation")
     args = parser.parse_args()
     tasks, methods = args.tasks.split(","), args.methods.split(",")
     sizes = [tuple(int(v) for v in s.split("/")) for s in args.sizes.split(",")]
@@ -92,13 +95,13 @@ def main() -> int:
             share = " ".join(f"{p} {100 * mean[p] / mean['total']:.0f}%" for p in PARTS[:-1])
             print(f"{method:<20} {'mean':<30} " + " ".join(f"{mean[p]:8.2f}" for p in PARTS) + f"  ({share})")
         harness = per_method.get("harnesswam", {}).get("total", 0.0)
-        serial = sum(m["total"] for m in per_method.values()) * N_TASKS * ROLLOUTS
-        serial += harness * N_TASKS * ABLATION_ROLLOUTS * N_ABLATIONS
+        methods_serial = sum(m["total"] for m in per_method.values()) * N_TASKS * ROLLOUTS
+        serial = methods_serial + harness * N_TASKS * args.ablation_rollouts * N_ABLATIONS
         hours = serial / args.speedup / 3600
         projections.append(hours)
         print(f"projected full suite ({', '.join(per_method)} x {N_TASKS} tasks x {ROLLOUTS} + {N_ABLATIONS} "
-              f"ablations x {ABLATION_ROLLOUTS}): {serial / 3600:.2f} h serial, {hours:.2f} h on 2 workers at "
-              f"speed-up {args.speedup}")  # fmt: skip
+              f"ablations x {args.ablation_rollouts}): {serial / 3600:.2f} h serial, {hours:.2f} h on 2 workers at "
+              f"speed-up {args.speedup} (the methods alone: {methods_serial / args.speedup / 3600:.2f} h)")  # fmt: skip
     if len(projections) > 1:
         print(f"\nratio last / first setting: {projections[-1] / projections[0]:.3f}")
     met = projections[-1] <= TARGET_HOURS

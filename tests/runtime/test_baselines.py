@@ -96,3 +96,13 @@ def test_static_plan_without_memory_cannot_find_what_it_saw_in_a_drawer_that_is_
     assert not all(result.stages.values())
     assert not [r for r in records if r["kind"] == "binding"]
     assert [r["kind"] for r in records if r["kind"] in ("plan", "revision")] == ["plan"]
+
+
+def test_static_plan_says_why_a_node_it_cannot_revise_has_no_prompt(estimator) -> None:
+    """Sequence reveal: the plan binds the hidden object's variable to what the Task Manager saw once; Static Plan
+    keeps no memory, so the next revision no longer projects (the entity left the scene belief) and the node stays
+    without a prompt. The episode ends naming that projection failure, not an empty list of unbound variables."""
+    result, _ = _episode("tabletop/sequence-reveal-v0", 10000, "static-plan", estimator, image_size=128)
+    assert result.status is ExitStatus.FAILURE
+    assert "has no executable prompt" in result.reason and "unbound: )" not in result.reason
+    assert "unbound" not in result.reason and "scene" in result.reason, result.reason

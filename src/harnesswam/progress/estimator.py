@@ -154,8 +154,11 @@ class ProgressEstimator(ProgressModel):
         traced = self._traced.get(key)
         if traced is None:
             with warnings.catch_warnings():
-                # Shape checks in the modules become constants of the trace, which is what a per-shape trace wants.
+                # Shape checks in the modules become constants of the trace, which is what a per-shape trace wants;
+                # torch 2.13 (pinned) marks TorchScript deprecated in favour of torch.compile, whose compile
+                # per worker process costs more than an evaluation episode here.
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
                 traced = torch.jit.freeze(torch.jit.trace(module.eval(), inputs, check_trace=False))
             self._traced[key] = traced
         return traced

@@ -40,7 +40,14 @@ class MiniLMEmbedder:
         os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
         pkg = require(MINILM_PACKAGE, "train")
         st = require("sentence_transformers", "train")
-        self._model = st.SentenceTransformer(str(pkg.get_model_path()), device="cpu")
+        hf_logging = require("transformers.utils.logging", "train")
+        shown = hf_logging.is_progress_bar_enabled()
+        hf_logging.disable_progress_bar()  # transformers' "Loading weights" bar would cut into the caller's own bars
+        try:
+            self._model = st.SentenceTransformer(str(pkg.get_model_path()), device="cpu")
+        finally:
+            if shown:
+                hf_logging.enable_progress_bar()
 
     def embed(self, prompts: Sequence[str]) -> np.ndarray:
         """``(len(prompts), 384)`` float32 embeddings of the canonical prompts."""

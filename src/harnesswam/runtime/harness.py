@@ -132,7 +132,8 @@ class Harness:
         state, cfg = run.state, self.config
         if node.prompt is None:
             unbound = state.graph.unbound(node)
-            raise Terminated(f"motor node {node.id} ({node.op}) has no executable prompt (unbound: {unbound})")
+            why = f"unbound: {', '.join(unbound)}" if unbound else run.unprojected or "not rendered by the compiler"
+            raise Terminated(f"motor node {node.id} ({node.op}) has no executable prompt ({why})")
         budget = node.budget or self.profile.budget(node.op) or cfg.default_node_budget  # T_k
         attempt = state.memory.attempt_count(node.id) + 1
         start, start_step = run.env.embodiment_state(), run.obs.step

@@ -94,7 +94,9 @@ class FixedPlan(Replanning):
         state = run.state
         result = self.projector.reproject(state.graph, state.scene())
         if isinstance(result, Infeasible):
-            return  # nothing to render: a node left without a prompt ends the episode when it is selected
+            # nothing to render: a node left without a prompt ends the episode when it is selected, saying this
+            run.unprojected = "; ".join(v.message for v in result.violations)
+            return
         prompts = {n.id: n.prompt for n in result.nodes}
         nodes = tuple(
             n if n.prompt is not None or prompts.get(n.id) is None else dataclasses.replace(n, prompt=prompts[n.id])

@@ -48,6 +48,7 @@ class Run:
     recoveries: int = 0
     revisions: int = 0
     retry: str | None = None  # the failed node the Task Manager chose to retry after a recovery
+    unprojected: str = ""  # why the graph last failed to project onto the scene (a fixed plan keeps it unrendered)
     _look: Observation | None = field(default=None, repr=False)  # the view of the step `look` last rendered
 
     @property
