@@ -22,3 +22,15 @@ class OutputExistsError(UserError):
         what = "already exists and is not empty" if os.path.isdir(str(path)) else "already exists"
         super().__init__(f"{path} {what}; pass --force to replace it")
         self.path = path
+
+
+class WAMError(HarnessError):
+    """A remote WAM could not give a usable action chunk; the episode ends with exit status error."""
+
+
+class WAMConnectionError(WAMError):
+    """The WAM server could not be reached, stopped answering within the timeout, or went away for good."""
+
+
+class WAMProtocolError(WAMError):
+    """The WAM server sent something that is not a valid reply (bad encoding, an error frame, a bad action)."""

@@ -1,0 +1,224 @@
+"""`WebsocketWAM`: a WAM served over a websocket with msgpack-numpy messages, in two dialects.
+
+- ``openpi`` (openpi's `WebsocketPolicyServer`, our `harnesswam serve-wam`): the server sends its metadata on
+  connect; each request is one observation map carrying the prompt (openpi has no reset message), each reply a
+  map with the action chunk ``(H, D)`` and ``server_timing``; an error comes back as a text frame, then a close.
+- ``lingbot-va`` (LingBot-VA's `VA_Server`, same framing): `reset(prompt)` sends ``{"reset": True, "prompt": p}``,
+  which clears the model's caches; `infer` sends ``{"obs": {camera: image}, "prompt": p}`` and gets
+  ``{"action": (C, F, S)}``, flattened frame-major to ``(F*S, C)`` (the first chunk after a reset drops frame 0,
+  as LingBot-VA's own client does); after the chunk has run, `feedback(observations)` sends the key frames and the
+  chunk's actions back (``{"obs": [frames], "compute_kv_cache": True, "state": actions}``). The WAM sees one
+  observation per chunk and the key frames fall between two of them, so only the loop that steps the env has
+  them: it must call `feedback` before the next `infer`, which otherwise raises instead of running on a model
+  whose memory silently lacks a chunk.
+
+Every reply is validated (`KeyMapping.chunk`: shape, dtype, finite, limits) before an action is returned.
+Connection: `connect_retries` attempts at start with doubling backoff (bounded in total by their sum); a reply
+must arrive within `timeout` seconds; a connection lost mid-episode is re-opened once (the lingbot-va dialect
+re-sends its reset, so its history is lost), then `WAMConnectionError`. Pings are off, as in LingBot-VA's client:
+a server that infers on its event loop cannot answer them during a long call.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from harnesswam._optional import require
+from harnesswam.errors import UserError, WAMConnectionError, WAMProtocolError
+from harnesswam.types import ActionChunk, Observation
+from harnesswam.wam import codec
+from harnesswam.wam.mapping import KeyMapping
+
+DIALECTS = ("openpi", "lingbot-va")
+SIM_STATE_KEY = "harnesswam/sim_state"  # request key of the simulator state sent when `sim_state` is given
+DEFAULT_TIMEOUT = 30.0  # seconds a reply may take (a pi0.5 call on a GPU is ~0.1 s; LingBot-VA's ~1 s)
+KEYFRAMES_PER_FRAME = 4  # LingBot-VA's VAE compresses 4 frames into one latent: a key frame every S // 4 steps
+
+
+class WebsocketWAM:
+    """A remote WAM behind the `WAM` protocol (see the module docstring); use it as a context manager or `close`."""
+
+    def __init__(
+        self,
+        url: str,
+        dialect: str = "openpi",
+        mapping: KeyMapping | None = None,
+        timeout: float = DEFAULT_TIMEOUT,
+        connect_retries: int = 5,
+        backoff: float = 0.2,
+        reconnects: int = 1,
+        max_message_bytes: int = codec.MAX_MESSAGE_BYTES,
+        sim_state: Callable[[], Any] | None = None,
+    ) -> None:
+        if dialect not in DIALECTS:
+            raise UserError(f"unknown WAM dialect {dialect!r}; expected one of {DIALECTS}")
+        if not url.startswith(("ws://", "wss://")):
+            raise UserError(f"a WAM server url starts with ws:// or wss://, got {url!r}")
+        if not (timeout > 0 and backoff >= 0 and connect_retries >= 1 and reconnects >= 0):
+            raise UserError(
+                f"timeout must be > 0, backoff >= 0, connect_retries >= 1 and reconnects >= 0; got {timeout}, "
+                f"{backoff}, {connect_retries}, {reconnects}"
+            )
+        self.url, self.dialect, self.timeout = url, dialect, float(timeout)
+        self.mapping = mapping or (KeyMapping.lingbot_libero() if dialect == "lingbot-va" else KeyMapping())
+        self._retries, self._backoff, self._reconnects_left = connect_retries, backoff, reconnects
+        self._max_bytes, self._sim_state = max_message_bytes, sim_state
+        self._ws: Any = None
+        self._server_metadata: dict[str, Any] = {}
+        self._prompt: str | None = None
+        self._fresh = False  # a reset happened and no infer since (the reset flag, LingBot-VA's frame skip)
+        self._pending: np.ndarray | None = None  # lingbot-va: the raw actions of the chunk awaiting feedback
+        self._connect()
+
+    # ----- protocol ------------------------------------------------------------------------------------------------
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """The server's metadata, under our keys `name`, `dialect`, `url` and `server`."""
+        meta = self._server_metadata
+        name = meta.get("name", "unnamed") if isinstance(meta, dict) else "unnamed"
+        return {"name": f"websocket:{name}", "dialect": self.dialect, "url": self.url, "server": meta}
+
+    def reset(self, prompt: str) -> None:
+        """Condition on `prompt`: LingBot-VA gets its reset message; openpi gets the prompt with each request."""
+        if not isinstance(prompt, str):
+            raise UserError(f"reset: the prompt must be a string, got {prompt!r}")
+        self._prompt, self._fresh, self._pending = prompt, True, None
+        if self.dialect == "lingbot-va":
+            self._call({"reset": True, "prompt": prompt})
+
+    def infer(self, obs: Observation) -> ActionChunk:
+        """The next validated action chunk for `obs`."""
+        if self._prompt is None:
+            raise UserError("infer before reset: call reset(prompt) first")
+        if self._pending is not None:
+            raise WAMProtocolError(
+                "lingbot-va: the last chunk was not fed back; call feedback(observations) after executing a chunk"
+            )
+        request = self.mapping.request(obs, self._prompt)
+        if self.mapping.reset_key is not None and self._fresh:
+            request[self.mapping.reset_key] = True
+        if self._sim_state is not None:
+            request[SIM_STATE_KEY] = self._sim_state()
+        t0 = time.perf_counter()
+        reply = self._call(request)
+        raw = self.mapping.raw_actions(reply)
+        skip = 1 if self.mapping.skip_first_frame and self._fresh and self.mapping.layout != "horizon_dim" else 0
+        info = {"round_trip_ms": (time.perf_counter() - t0) * 1e3, "server_timing": reply.get("server_timing")}
+        chunk = self.mapping.chunk(raw, info, self._server_metadata, skip=skip)
+        self._fresh = False
+        if self.dialect == "lingbot-va":
+            self._pending = raw
+        return chunk
+
+    def feedback(self, observations: Sequence[Observation]) -> None:
+        """lingbot-va: send the key frames of the chunk just executed and its actions into the model's cache.
+        `observations[k]` is the observation after the chunk's action k (fewer when the chunk was cut short); a
+        key frame is taken after every S // 4 steps of each frame, as in LingBot-VA's client. No-op for openpi."""
+        if self.dialect != "lingbot-va":
+            return
+        if self._pending is None:
+            raise UserError("feedback: no chunk is awaiting feedback (call infer first)")
+        steps = self._pending.shape[2]
+        every = max(1, steps // KEYFRAMES_PER_FRAME)
+        frames = []
+        for k, obs in enumerate(observations):
+            if (k % steps + 1) % every == 0:  # step k of the chunk is step k % S of its frame
+                frames.append(self.mapping.request(obs, None)[self.mapping.obs_key or "obs"])
+        self._call({"obs": frames, "compute_kv_cache": True, "state": self._pending})
+        self._pending = None
+
+    def close(self) -> None:
+        """Close the connection (idempotent)."""
+        ws, self._ws = self._ws, None
+        if ws is not None:
+            ws.close()
+
+    def __enter__(self) -> WebsocketWAM:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----- wire ----------------------------------------------------------------------------------------------------
+    def _connect(self) -> None:
+        client = require("websockets.sync.client", "wam")
+        delay, last = self._backoff, None
+        for attempt in range(self._retries):
+            try:
+                ws = client.connect(self.url, compression=None, max_size=self._max_bytes, open_timeout=self.timeout,
+                                    ping_interval=None, close_timeout=1.0)  # fmt: skip
+            except (OSError, TimeoutError, client.InvalidHandshake) as exc:
+                last = exc
+                if attempt + 1 < self._retries:
+                    time.sleep(delay)
+                    delay *= 2
+                continue
+            self._ws = ws
+            meta = self._receive()
+            if not isinstance(meta, dict):
+                self.close()
+                raise WAMProtocolError(f"the WAM server at {self.url} sent metadata that is not a map: {meta!r:.80}")
+            self._server_metadata = meta
+            return
+        raise WAMConnectionError(
+            f"cannot reach the WAM server at {self.url} after {self._retries} attempts: {type(last).__name__}: {last}"
+        )
+
+    def _receive(self) -> Any:
+        exceptions = require("websockets.exceptions", "wam")
+        try:
+            message = self._ws.recv(timeout=self.timeout)
+        except TimeoutError:
+            self.close()  # a late reply would answer the next request
+            raise WAMConnectionError(f"the WAM server at {self.url} sent no reply within {self.timeout:g} s") from None
+        except exceptions.PayloadTooBig as exc:
+            self.close()
+            raise WAMProtocolError(f"the WAM server at {self.url} sent an oversize message: {exc}") from None
+        if isinstance(message, str):
+            self.close()
+            raise ServerError(self.url, message)
+        try:
+            return codec.unpack(message, self._max_bytes)
+        except WAMProtocolError:
+            self.close()
+            raise
+
+    def _call(self, request: dict[str, Any]) -> Any:
+        """Send `request`, return the decoded reply; reconnect once when the connection was lost."""
+        exceptions = require("websockets.exceptions", "wam")
+        data = codec.pack(request)
+        while True:
+            try:
+                if self._ws is None:
+                    raise exceptions.ConnectionClosedError(None, None)
+                self._ws.send(data)
+                return self._receive()
+            except (exceptions.ConnectionClosed, OSError) as exc:
+                self.close()
+                if self._reconnects_left <= 0:
+                    raise WAMConnectionError(f"lost the WAM server at {self.url} ({exc}); no reconnect left") from None
+                self._reconnects_left -= 1
+                self._connect()
+                self._restore()
+
+    def _restore(self) -> None:
+        """After a reconnect the lingbot-va dialect re-sends its reset (the server's history is gone); an openpi
+        server gets the prompt with the request anyway (ours resets on a new connection's first request)."""
+        if self.dialect == "lingbot-va" and self._prompt is not None:
+            self._ws.send(codec.pack({"reset": True, "prompt": self._prompt}))
+            self._receive()
+            self._fresh = True
+
+
+class ServerError(WAMProtocolError):
+    """The server answered with a text frame (openpi's error path: its traceback, then a close)."""
+
+    def __init__(self, url: str, text: str) -> None:
+        lines = [line for line in text.strip().splitlines() if line.strip()] or ["(empty)"]
+        line = lines[-1] if lines[0].startswith("Traceback") else lines[0]  # a traceback's last line is the error
+        super().__init__(f"the WAM server at {url} answered with an error: {line.strip()}")
+        self.text = text  # the whole frame
