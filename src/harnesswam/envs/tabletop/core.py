@@ -57,6 +57,7 @@ DRIVE_TOL_Q = 0.01  # rad: drive_to stops when every joint is this close to its 
 DRIVE_TOL_U = 0.03  # ... the gripper opening this close ...
 DRIVE_TOL_QVEL = 0.05  # rad/s ... and the arm has come to rest
 SETTLE_SUBSTEPS = 100  # physics steps run at reset so that objects come to rest before step 0
+_KINEMATICS = ("xpos", "xquat", "xmat", "xipos", "ximat", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat")
 JOINT_LO = np.array([lo for lo, _ in S.JOINT_LIMITS])
 JOINT_HI = np.array([hi for _, hi in S.JOINT_LIMITS])
 
@@ -351,6 +352,37 @@ class TabletopSim:
         """Simulator truth in symbols at the current step."""
         self._require_episode()
         return self._symbolic
+
+    def world_state(self) -> dict[str, Any]:
+        """Everything the simulation and the scripted executor read, as a msgpack-able map (MuJoCo's integration
+        state, the grasp welds' poses, button and gripper bookkeeping); `set_world_state` on a core of the same
+        task and seed makes it equal (the served scripted WAM's mirror)."""
+        self._require_episode()
+        spec = self._mj.mjtState.mjSTATE_INTEGRATION
+        mj = np.empty(self._mj.mj_stateSize(self._model, spec))
+        self._mj.mj_getState(self._model, self._data, mj, spec)
+        book = {"step": self._step, "presses": self._presses, "button_down": self._button_down}
+        kinematics = {name: getattr(self._data, name).copy() for name in _KINEMATICS}
+        return {"task": self.task_id, "mj": mj, "eq_data": self._model.eq_data.copy(), "grip_u": self._grip_u,
+                "u_cmd": self._u_cmd, "kinematics": kinematics, **book}  # fmt: skip
+
+    def set_world_state(self, state: dict[str, Any]) -> None:
+        """Make this core's world equal to `world_state()` of another core of the same task and seed."""
+        self._require_episode()
+        spec = self._mj.mjtState.mjSTATE_INTEGRATION
+        mj, eq = np.asarray(state.get("mj")), np.asarray(state.get("eq_data"))
+        if state.get("task") != self.task_id or mj.shape != (self._mj.mj_stateSize(self._model, spec),):
+            raise UserError(f"world state of {state.get('task')!r} {mj.shape} does not fit this {self.task_id} episode")
+        if eq.shape != self._model.eq_data.shape:
+            raise UserError(f"world state: eq_data {eq.shape} does not fit this episode's {self._model.eq_data.shape}")
+        self._model.eq_data[:] = eq
+        self._mj.mj_setState(self._model, self._data, np.array(mj, dtype=np.float64), spec)
+        self._mj.mj_forward(self._model, self._data)
+        for name in _KINEMATICS:  # as the last physics step left them: computed before it integrated qpos
+            getattr(self._data, name)[:] = np.asarray(state["kinematics"][name])
+        self._step, self._presses = int(state["step"]), int(state["presses"])
+        self._button_down, self._grip_u, self._u_cmd = bool(state["button_down"]), state["grip_u"], state["u_cmd"]
+        self._symbolic = self._reader.read(self._step, self._presses)
 
     @property
     def instance(self) -> TaskInstance:

@@ -176,6 +176,10 @@ class TabletopPrivileged:
         """The last action that reached the simulator (after clipping)."""
         return self._sim.last_command
 
+    def world_state(self) -> dict[str, Any]:
+        """The core's `TabletopSim.world_state()` (what a served scripted WAM's mirror is set to)."""
+        return self._sim.world_state()
+
     @property
     def step_index(self) -> int:
         """Control steps since reset."""
