@@ -176,17 +176,25 @@ def resize(image: np.ndarray, size: int, method: str = "area") -> np.ndarray:
         rows = ((np.arange(size) + 0.5) * h / size).astype(np.int64)
         cols = ((np.arange(size) + 0.5) * w / size).astype(np.int64)
         return image[rows][:, cols]
-    out = np.einsum("ih,hwc,jw->ijc", _area_weights(h, size), image.astype(np.float32), _area_weights(w, size))
+    out = _area_axis(_area_axis(image.astype(np.float32), h, size, axis=0), w, size, axis=1)
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
-def _area_weights(n_in: int, n_out: int) -> np.ndarray:
-    """(n_out, n_in) box weights: row i covers source interval [i, i+1) * n_in / n_out, rows sum to 1."""
+def _area_axis(x: np.ndarray, n_in: int, n_out: int, axis: int) -> np.ndarray:
+    """`x` box-resampled along `axis`: target i averages source interval [i, i+1) * n_in / n_out, each source
+    pixel weighted by its overlap. A target covers at most ceil(n_in / n_out) + 1 pixels: one tap per slot."""
     edges = np.arange(n_out + 1) * (n_in / n_out)
-    lo, hi = edges[:-1, None], edges[1:, None]
-    src = np.arange(n_in)[None, :]
-    overlap = np.clip(np.minimum(hi, src + 1) - np.maximum(lo, src), 0.0, None)
-    return (overlap / overlap.sum(axis=1, keepdims=True)).astype(np.float32)
+    first = np.floor(edges[:-1]).astype(np.int64)
+    taps = int(np.ceil(n_in / n_out)) + 1
+    out = np.zeros((*x.shape[:axis], n_out, *x.shape[axis + 1 :]), dtype=np.float32)
+    shape = [1] * x.ndim
+    shape[axis] = n_out
+    for t in range(taps):
+        src = first + t
+        overlap = np.clip(np.minimum(edges[1:], src + 1) - np.maximum(edges[:-1], src), 0.0, None)
+        weight = (overlap * (n_out / n_in)).astype(np.float32).reshape(shape)
+        out += weight * np.take(x, np.minimum(src, n_in - 1), axis=axis)
+    return out
 
 
 def _at(bound: Any, i: int, unbounded: str) -> str:

@@ -36,6 +36,7 @@ from harnesswam.wam.mapping import KeyMapping
 DIALECTS = ("openpi", "lingbot-va")
 SIM_STATE_KEY = "harnesswam/sim_state"  # request key of the simulator state sent when `sim_state` is given
 DEFAULT_TIMEOUT = 30.0  # seconds a reply may take (a pi0.5 call on a GPU is ~0.1 s; LingBot-VA's ~1 s)
+MESSAGE_TOO_BIG = 1009  # the close code websockets sends when a message is over max_size
 KEYFRAMES_PER_FRAME = 4  # LingBot-VA's VAE compresses 4 frames into one latent: a key frame every S // 4 steps
 
 
@@ -135,7 +136,7 @@ class WebsocketWAM:
         """Close the connection (idempotent)."""
         ws, self._ws = self._ws, None
         if ws is not None:
-            ws.close()
+            ws.__exit__(None, None, None)
 
     def __enter__(self) -> WebsocketWAM:
         return self
@@ -146,18 +147,19 @@ class WebsocketWAM:
     # ----- wire ----------------------------------------------------------------------------------------------------
     def _connect(self) -> None:
         client = require("websockets.sync.client", "wam")
+        exceptions = require("websockets.exceptions", "wam")
         delay, last = self._backoff, None
         for attempt in range(self._retries):
             try:
                 ws = client.connect(self.url, compression=None, max_size=self._max_bytes, open_timeout=self.timeout,
                                     ping_interval=None, close_timeout=1.0)  # fmt: skip
-            except (OSError, TimeoutError, client.InvalidHandshake) as exc:
+            except (OSError, TimeoutError, exceptions.InvalidHandshake) as exc:
                 last = exc
                 if attempt + 1 < self._retries:
                     time.sleep(delay)
                     delay *= 2
                 continue
-            self._ws = ws
+            self._ws = ws.__enter__()  # a managed connection (websockets 17 warns about unmanaged ones); close exits
             meta = self._receive()
             if not isinstance(meta, dict):
                 self.close()
@@ -169,15 +171,11 @@ class WebsocketWAM:
         )
 
     def _receive(self) -> Any:
-        exceptions = require("websockets.exceptions", "wam")
         try:
             message = self._ws.recv(timeout=self.timeout)
         except TimeoutError:
             self.close()  # a late reply would answer the next request
             raise WAMConnectionError(f"the WAM server at {self.url} sent no reply within {self.timeout:g} s") from None
-        except exceptions.PayloadTooBig as exc:
-            self.close()
-            raise WAMProtocolError(f"the WAM server at {self.url} sent an oversize message: {exc}") from None
         if isinstance(message, str):
             self.close()
             raise ServerError(self.url, message)
@@ -199,6 +197,9 @@ class WebsocketWAM:
                 return self._receive()
             except (exceptions.ConnectionClosed, OSError) as exc:
                 self.close()
+                sent = getattr(exc, "sent", None)
+                if sent is not None and sent.code == MESSAGE_TOO_BIG:  # we hung up on an oversize reply
+                    raise WAMProtocolError(f"the WAM server at {self.url} sent an oversize message: {exc}") from None
                 if self._reconnects_left <= 0:
                     raise WAMConnectionError(f"lost the WAM server at {self.url} ({exc}); no reconnect left") from None
                 self._reconnects_left -= 1
