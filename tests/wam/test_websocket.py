@@ -70,6 +70,7 @@ def test_our_client_in_the_openpi_dialect_against_an_openpi_encoded_server() -> 
 
     with PeerServer(respond, metadata={"name": "pi05_libero"}) as peer, WebsocketWAM(peer.url, timeout=5) as wam:
         assert isinstance(wam, WAM) and wam.metadata["server"] == {"name": "pi05_libero"}
+        assert wam.metadata["name"] == "websocket:pi05_libero" and wam.metadata["dialect"] == "openpi"
         wam.reset("put the bowl on the plate")
         chunk = wam.infer(_obs(u=0.8))
         np.testing.assert_array_equal(chunk.actions, np.tile(np.r_[_obs().q, 0.8] * 0.5, (6, 1)))
@@ -109,6 +110,8 @@ def test_lingbot_dialect_reset_infer_and_feedback() -> None:
         np.testing.assert_allclose(first.actions, raw[:, 1:, :].transpose(1, 2, 0).reshape(4, 8))
         with pytest.raises(WAMProtocolError, match="not fed back"):
             wam.infer(_obs())
+        with pytest.raises(UserError, match="5 observations for a chunk of 4 actions"):
+            wam.feedback([_obs(step=k + 1) for k in range(5)])
         wam.feedback([_obs(step=k + 1) for k in range(4)])
         fed = peer.history[-1]
         assert fed["compute_kv_cache"] is True and fed["state"].shape == (8, 2, 4)

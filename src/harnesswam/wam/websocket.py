@@ -73,15 +73,16 @@ class WebsocketWAM:
         self._prompt: str | None = None
         self._fresh = False  # a reset happened and no infer since (the reset flag, LingBot-VA's frame skip)
         self._pending: np.ndarray | None = None  # lingbot-va: the raw actions of the chunk awaiting feedback
+        self._executable = 0  # lingbot-va: actions in that chunk (after the first-frame skip)
         self._connect()
 
     # ----- protocol ------------------------------------------------------------------------------------------------
     @property
     def metadata(self) -> dict[str, Any]:
-        """The server's metadata, under our keys `name`, `dialect`, `url` and `server`."""
+        """The server's metadata (also whole under `server`), with our `name`, `dialect` and `url`."""
         meta = self._server_metadata
-        name = meta.get("name", "unnamed") if isinstance(meta, dict) else "unnamed"
-        return {"name": f"websocket:{name}", "dialect": self.dialect, "url": self.url, "server": meta}
+        name = f"websocket:{meta.get('name', 'unnamed')}"
+        return {**meta, "name": name, "dialect": self.dialect, "url": self.url, "server": meta}
 
     def reset(self, prompt: str) -> None:
         """Condition on `prompt`: LingBot-VA gets its reset message; openpi gets the prompt with each request."""
@@ -112,7 +113,7 @@ class WebsocketWAM:
         chunk = self.mapping.chunk(raw, info, self._server_metadata, skip=skip)
         self._fresh = False
         if self.dialect == "lingbot-va":
-            self._pending = raw
+            self._pending, self._executable = raw, chunk.horizon
         return chunk
 
     def feedback(self, observations: Sequence[Observation]) -> None:
@@ -124,6 +125,8 @@ class WebsocketWAM:
         if self._pending is None:
             raise UserError("feedback: no chunk is awaiting feedback (call infer first)")
         steps = self._pending.shape[2]
+        if len(observations) > self._executable:
+            raise UserError(f"feedback: {len(observations)} observations for a chunk of {self._executable} actions")
         every = max(1, steps // KEYFRAMES_PER_FRAME)
         frames = []
         for k, obs in enumerate(observations):
