@@ -56,6 +56,9 @@ class ProgressEstimator(ProgressModel):
         self._text: torch.Tensor | None = None
         self._cache: deque[torch.Tensor] = deque(maxlen=self.config.window)
         self._steps = 0
+        self._parts = {"encode": _Encode(self.model), "heads": _Heads(self.model)}  # what push runs, as modules
+        traced_parts = {"heads", "encode"} if _traceable(self.model) else {"heads"}
+        self._trace_parts = traced_parts if trace else set()  # the parts push runs as traces
         self._traced: dict[tuple[Any, ...], Any] = {}  # (part, input shape, dtype) -> frozen TorchScript module
 
     @classmethod
@@ -127,19 +130,13 @@ class ProgressEstimator(ProgressModel):
             raise UserError("call reset(prompt) before push(obs)")
         views = torch.from_numpy(np.ascontiguousarray(np.stack([obs.agent_rgb, obs.wrist_rgb])[None]))
         with torch.no_grad(), _torch_threads(self.threads):
-            encode: Any = _Encode(self.model)
-            if self.trace and _traceable(self.model):
-                encode = self._traced_part("encode", encode, views)
-            feat = encode(views)[0]
+            feat = self._run("encode", views)[0]
             if not self._cache:
                 self._cache.extend([feat] * self.window)
             else:
                 self._cache.append(feat)
             feats = torch.stack(list(self._cache))[None]
-            heads: Any = _Heads(self.model)
-            if self.trace:
-                heads = self._traced_part("heads", heads, feats, self._text)
-            progress, completion_logit, bin_logits = heads(feats, self._text)
+            progress, completion_logit, bin_logits = self._run("heads", feats, self._text)
         self._steps += 1
         return ProgressEstimate(
             progress=float(progress[0]),
@@ -148,8 +145,12 @@ class ProgressEstimator(ProgressModel):
             step=self._steps,
         )
 
-    def _traced_part(self, part: str, module: Any, *inputs: torch.Tensor) -> Any:
-        """The frozen trace of `module` for inputs of these shapes and dtypes (traced on first use)."""
+    def _run(self, part: str, *inputs: torch.Tensor) -> Any:
+        """Run one part of `push` on `inputs`: its frozen trace for these shapes and dtypes (traced on first use),
+        or the eager module when that part is not traced."""
+        module = self._parts[part]
+        if part not in self._trace_parts:
+            return module(*inputs)
         key = (part, *((tuple(x.shape), x.dtype) for x in inputs))
         traced = self._traced.get(key)
         if traced is None:
@@ -161,7 +162,7 @@ class ProgressEstimator(ProgressModel):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 traced = torch.jit.freeze(torch.jit.trace(module.eval(), inputs, check_trace=False))
             self._traced[key] = traced
-        return traced
+        return traced(*inputs)
 
 
 class _Encode(torch.nn.Module):
