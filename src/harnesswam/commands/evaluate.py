@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from harnesswam.commands.run import ImageSize, ViewSize
+from harnesswam.commands.run import ImageSize, ProgressCkpt, ViewSize
 from harnesswam.errors import UserError
 
 DEFAULT_SEED_START = 10_000  # evaluation seeds: past every seed the shipped estimator's data (2000-2099) and the
@@ -69,18 +69,18 @@ def eval_command(
     ] = None,
     image_size: ImageSize = 128,
     view_size: ViewSize = 256,
+    progress_ckpt: ProgressCkpt = None,
     failures: Annotated[
         str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
     ] = "default",
     resume: Annotated[bool, typer.Option("--resume", help="Skip the episodes --out already holds.")] = False,
 ) -> None:
     """Run the evaluation and print its tables (every option is checked before any episode runs)."""
-    from harnesswam.commands.run import failure_option
+    from harnesswam.commands.run import failure_option, progress_checkpoint
     from harnesswam.commands.sim import _check_image_size, _check_seed, select_tasks
     from harnesswam.data.paths import check_output_path
     from harnesswam.eval.episodes import EpisodeOptions, specs
     from harnesswam.eval.runner import check_listening, check_ray_address, check_seeds, evaluate
-    from harnesswam.progress.checkpoint import load_checkpoint
     from harnesswam.runtime.baselines import METHODS
     from harnesswam.runtime.config import ABLATIONS
 
@@ -107,16 +107,22 @@ def eval_command(
         raise UserError(f"--out {out} is a file; the results go into a directory")
     seeds = list(range(seed_start, seed_start + rollouts))
     ablation_seeds = list(range(seed_start, seed_start + ablation_rollouts))
-    training_seeds = load_checkpoint(None).training_seeds
+    checkpoint, training_seeds = progress_checkpoint(progress_ckpt)
     check_seeds(sorted(set(seeds) | set(ablation_seeds)), training_seeds)
     plan = specs(task_ids, seeds, chosen) + [s for s in specs(task_ids, ablation_seeds, [], chosen_ablations)]
-    options = EpisodeOptions(image_size=image_size, view_size=view_size, failures=enabled, failure_scale=scale)
+    options = EpisodeOptions(
+        image_size=image_size,
+        view_size=view_size,
+        failures=enabled,
+        failure_scale=scale,
+        progress_checkpoint=checkpoint,
+    )
     from harnesswam.eval import manifest
 
     if ray_address not in (None, "auto"):  # refused before the manifest is written, not after
         check_listening(ray_address)
 
-    config = manifest.resolved_config(plan, options, None, training_seeds)
+    config = manifest.resolved_config(plan, options, checkpoint, training_seeds)
     run = {"executor": executor.value, "workers": workers, "ray_address": ray_address}
     started = manifest.start(path, config, run, resume=resume)
     results = evaluate(plan, options, path, executor=executor.value, workers=workers,

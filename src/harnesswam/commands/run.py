@@ -62,6 +62,32 @@ ImageSize = Annotated[
 ViewSize = Annotated[
     int, typer.Option("--view-size", help="The resolution of the views the Task Manager reads at its calls.")
 ]
+ProgressCkpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--progress-ckpt",
+        help="The progress estimator's checkpoint (default: the shipped tabletop checkpoint); it must know the "
+        "suite's render version.",
+    ),
+]
+
+
+def progress_checkpoint(path: Path | None) -> tuple[Path | None, tuple[int, ...] | None]:
+    """`--progress-ckpt`, checked before any work: (its absolute path, or None for the shipped one; the seeds of
+    its training episodes). A file that is not a checkpoint, or one trained and validated only on another render
+    version than the suite's, is one UserError line."""
+    from harnesswam.envs.tabletop.spec import RENDER_VERSION
+    from harnesswam.progress.checkpoint import load_checkpoint
+
+    resolved = None if path is None else Path(path).expanduser().resolve()
+    loaded = load_checkpoint(resolved)
+    if RENDER_VERSION not in loaded.render_versions:
+        raise UserError(
+            f"{path or 'the shipped progress checkpoint'} knows render version(s) "
+            f"{', '.join(map(str, loaded.render_versions))}, the tabletop suite renders version {RENDER_VERSION}: "
+            "train it on data of this version (docs/progress.md)"
+        )
+    return resolved, loaded.training_seeds
 
 
 def register(app: typer.Typer) -> None:
@@ -96,6 +122,7 @@ def run_command(
     text_only: VLMTextOnly = False,
     image_size: ImageSize = 128,
     view_size: ViewSize = 256,
+    progress_ckpt: ProgressCkpt = None,
     failures: Annotated[
         str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
     ] = "default",
@@ -114,6 +141,7 @@ def run_command(
     _check_image_size(image_size)
     _check_image_size(view_size, "--view-size")
     enabled, scale = failure_option(failures)
+    checkpoint, _ = progress_checkpoint(progress_ckpt)
     vlm = None
     if reasoner is ReasonerKind.VLM:
         if base_url is None or model is None:
@@ -129,6 +157,7 @@ def run_command(
         failure_scale=scale,
         reasoner=reasoner.value,
         vlm=vlm,
+        progress_checkpoint=checkpoint,
     )
     check_pair(spec, options)
     out = _check_out_dir(out, force)
