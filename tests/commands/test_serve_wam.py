@@ -108,7 +108,6 @@ def test_without_a_state_source_the_served_executor_answers_with_an_error() -> N
 @pytest.mark.parametrize(
     ("args", "words"),
     [
-        (["--protocol", "vla-eval"], ["vla-eval is not available yet"]),
         (["--protocol", "grpc"], ["--protocol must be one of"]),
         (["--wam", "lingbot"], ["--wam must be 'scripted'"]),
         (["--port", "70000"], ["--port must be in 0..65535"]),

@@ -1,4 +1,5 @@
-"""`harnesswam serve-wam`: one of our WAMs behind the openpi websocket protocol (`harnesswam.wam.server`).
+"""`harnesswam serve-wam`: one of our WAMs behind the openpi websocket protocol (`harnesswam.wam.server`), or
+vla-eval's (`--protocol vla-eval`: `harnesswam.integrations.vla_eval_server`).
 
 ``--wam scripted`` serves the scripted executor: the ORACLE executor served remotely, for testing the wire path,
 not a learned policy. It reads privileged simulator state, so the server keeps a mirror of the client's world: a
@@ -16,14 +17,15 @@ import typer
 
 from harnesswam.errors import UserError
 
-PROTOCOLS = ("openpi",)  # vla-eval comes with its own change
+PROTOCOLS = ("openpi", "vla-eval")
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
     app.command(
         "serve-wam",
-        help="Serve a WAM of ours over a websocket protocol (openpi) until Ctrl-C; GET /healthz answers 200.",
+        help="Serve a WAM of ours over a websocket protocol (openpi, vla-eval) until Ctrl-C; GET /healthz (openpi) or "
+        "/health (vla-eval) answers 200.",
     )(serve_wam_command)
 
 
@@ -33,7 +35,7 @@ def serve_wam_command(
     wam: Annotated[str, typer.Option("--wam", help="The WAM to serve: scripted (the oracle executor).")] = "scripted",
     port: Annotated[int, typer.Option("--port", help="TCP port (0: any free port, printed).")] = 8000,
     host: Annotated[str, typer.Option("--host", help="Address to listen on.")] = "127.0.0.1",
-    protocol: Annotated[str, typer.Option("--protocol", help="Wire protocol: openpi.")] = "openpi",
+    protocol: Annotated[str, typer.Option("--protocol", help="Wire protocol: openpi or vla-eval.")] = "openpi",
     failures: Annotated[
         str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
     ] = "default",
@@ -42,8 +44,6 @@ def serve_wam_command(
     from harnesswam.commands.run import failure_option
     from harnesswam.commands.sim import _check_seed
 
-    if protocol == "vla-eval":
-        raise UserError("--protocol vla-eval is not available yet; serve with --protocol openpi")
     if protocol not in PROTOCOLS:
         raise UserError(f"--protocol must be one of {PROTOCOLS}, got {protocol!r}")
     if wam != "scripted":
@@ -52,6 +52,12 @@ def serve_wam_command(
         raise UserError(f"--port must be in 0..65535, got {port}")
     _check_seed(seed)
     enabled, scale = failure_option(failures)
+    if protocol == "vla-eval":
+        from harnesswam.integrations.vla_eval_server import scripted_model_server, serve_forever
+
+        label = f"the scripted executor (oracle) of {task} seed {seed} over vla-eval"
+        serve_forever(scripted_model_server(task, seed, enabled, scale), host, port, label)
+        return
     server = scripted_server(task, seed, enabled, scale, host=host, port=port)
     print(f"serving the scripted executor (oracle) of {task} seed {seed} at {server.url}", flush=True)
     try:
