@@ -251,6 +251,29 @@ def test_bad_replies_are_clean_protocol_errors(reply: Any, words: str) -> None:
             wam.infer(OBS)
 
 
+def test_an_oversize_reply_is_refused_without_a_reconnect() -> None:
+    big = {"actions": np.zeros((20_000, 8), np.float32)}  # 640 kB
+    with Peer(lambda payload, n: big) as peer, VlaEvalWAM(peer.url, max_message_bytes=100_000, **FAST) as wam:
+        wam.reset("pick up the red cube")
+        with within(3), pytest.raises(WAMProtocolError, match="oversize"):
+            wam.infer(OBS)
+        assert peer.connections == 1
+
+
+def test_an_error_for_episode_start_is_raised_at_the_next_call() -> None:
+    class Refuses(OffsetModel):
+        async def on_episode_start(self, config: dict[str, Any], ctx: Any) -> None:
+            raise RuntimeError("no such task")
+
+    with serve_background(Refuses()) as handle, VlaEvalWAM(handle.url, **FAST) as wam:
+        wam.reset("pick up the red cube")
+        with within(3), pytest.raises(WAMProtocolError, match="episode_start_failed: RuntimeError: no such task"):
+            wam.infer(OBS)
+        wam.reset("pick up the red cube")  # a fresh connection (the stale reply is not read as an answer)
+        with pytest.raises(WAMProtocolError, match="no such task"):
+            wam.infer(OBS)
+
+
 def test_the_codec_refuses_object_and_complex_arrays_and_bad_options() -> None:
     for array in (np.array([object()]), np.zeros(2, np.complex128)):
         with pytest.raises(WAMProtocolError, match="not allowed"):

@@ -11,7 +11,7 @@ import sys
 import time
 import urllib.request
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import anyio
 import numpy as np
@@ -24,7 +24,8 @@ from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
 from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
 from harnesswam.errors import UserError, WAMProtocolError
 from harnesswam.integrations.vla_eval_bench import TabletopBenchmark
-from harnesswam.integrations.vla_eval_server import scripted_model_server
+from harnesswam.integrations.vla_eval_server import WAMModelServer, scripted_model_server
+from harnesswam.types import ActionChunk, Observation
 from harnesswam.wam.mapping import state_vector
 from harnesswam.wam.vla_eval import VlaEvalWAM
 from harnesswam.wam.websocket import SIM_STATE_KEY
@@ -40,6 +41,46 @@ def _episode(seed: int = SEED) -> TabletopEpisode:
     return ep
 
 
+class CountingWAM:
+    """Deterministic: action k of call n since the last reset is ``[q, u] + n + k / 100``; records its resets."""
+
+    metadata: ClassVar[dict[str, Any]] = {"name": "counting", "action_horizon": 4}
+
+    def __init__(self) -> None:
+        self.resets: list[str] = []
+        self.calls = 0
+
+    def reset(self, prompt: str) -> None:
+        self.resets.append(prompt)
+        self.calls = 0
+
+    def infer(self, obs: Observation) -> ActionChunk:
+        self.calls += 1
+        return ActionChunk(actions=np.r_[obs.q, obs.u] + self.calls + np.arange(4)[:, None] / 100)
+
+
+def test_any_wam_of_ours_served_to_vla_evals_client() -> None:
+    wam, images = CountingWAM(), {"agentview": np.zeros((8, 8, 3), np.uint8), "wrist": np.ones((8, 8, 3), np.uint8)}
+    state = np.linspace(0, 0.7, 8)
+
+    async def drive(url: str) -> list[Any]:
+        conn = Connection(url, timeout=10)
+        await conn.connect()
+        await conn.start_episode({"task": {"name": "a"}})
+        replies = [await conn.act({"images": images, "state": state, "task_description": p}) for p in "aab"]
+        with pytest.raises(RuntimeError, match=r"observation_failed: WAMProtocolError: .*'images'"):
+            await conn.act({"state": state, "task_description": "b"})
+        await conn.close()
+        return replies
+
+    with serve_background(WAMModelServer(wam, chunk_size=None)) as handle:
+        first, second, third = (r["actions"] for r in anyio.run(drive, handle.url))
+    assert first.shape == (4, 8) and wam.resets == ["a", "b"]  # a new prompt resets the WAM mid-episode
+    np.testing.assert_array_equal(first, state + 1 + np.arange(4)[:, None] / 100)
+    np.testing.assert_array_equal(second[0], state + 2)
+    np.testing.assert_array_equal(third[0], state + 1)
+
+
 def test_vla_evals_client_gets_the_scripted_executors_actions() -> None:
     remote_ep, local_ep = _episode(), _episode()
     local = ScriptedExecutor(local_ep.privileged, failures=FailureConfig.off(), seed=SEED)
@@ -52,16 +93,17 @@ def test_vla_evals_client_gets_the_scripted_executors_actions() -> None:
         await conn.start_episode({"task": {"name": TASK}})
         got = []
         for _ in range(3):  # three chunks of 10, one action per observation
-            expected = local.infer(local_ep.env.observe()).actions.astype(np.float32)  # vla-eval sends float32
+            expected = local.infer(local_ep.env.observe()).actions
             for row in expected:
                 obs = remote_ep.env.observe()
                 reply = await conn.act({"images": {"agentview": obs.agent_rgb, "wrist": obs.wrist_rgb},
                                         "state": state_vector(obs), "task_description": PICK,
                                         SIM_STATE_KEY: remote_ep.privileged.world_state()})  # fmt: skip
+                assert reply["actions"].dtype == np.float64  # not vla-eval's float32: the same actions as in process
                 np.testing.assert_array_equal(reply["actions"], row)
                 got.append(reply["actions"])
-                remote_ep.env.step(row.astype(np.float64))
-                local_ep.env.step(row.astype(np.float64))
+                remote_ep.env.step(reply["actions"])
+                local_ep.env.step(row)
         await conn.end_episode({"metrics": {}, "steps": len(got)})
         await conn.close()
         return got
@@ -109,7 +151,7 @@ def test_vla_evals_orchestrator_runs_the_tabletop_benchmark_against_the_served_e
         assert set(metrics["stages"]) and not all(metrics["stages"].values())
     # the server asked for the sim state in its hello; the mirror followed the benchmark's episodes; the executor
     # got the whole instruction, which is no skill prompt of its profile, so it held still (success 0 is expected)
-    assert server.wam.episode == (TASK, 41)
+    assert server.wam.episode == {"task": TASK, "seed": 41, "run": 2}
     assert server.wam.executor.prompt.startswith("Move the") and server.wam.executor.status.phase == "unknown_prompt"
 
 
@@ -117,9 +159,11 @@ def test_the_benchmark_sends_what_it_is_asked_and_refuses_bad_actions() -> None:
     bench = TabletopBenchmark(task_ids=[TASK], seed=5, image_size=32, send_sim_state=True)
     try:
         (task,) = bench.get_tasks()
-        obs = bench.make_obs(bench.reset({**task, "episode_idx": 2}), task)
+        anyio.run(bench.start_episode, {**task, "episode_idx": 2})  # vla-eval's bridge: reset at seed 5 + 2
+        obs = anyio.run(bench.get_observation)
         assert set(obs) == {"images", "state", "task_description", SIM_STATE_KEY, "harnesswam/episode"}
-        assert obs["harnesswam/episode"] == {"task": TASK, "seed": 7} and obs["images"]["wrist"].shape == (32, 32, 3)
+        assert obs["harnesswam/episode"] == {"task": TASK, "seed": 7, "run": 1}
+        assert obs["images"]["wrist"].shape == (32, 32, 3) and "into the bin" in obs["task_description"]
         with pytest.raises(UserError, match="8 finite values"):
             bench.step({"actions": np.zeros((10, 8))})
         result = bench.step({"actions": np.r_[obs["state"][:7], 1.0]})
@@ -130,8 +174,8 @@ def test_the_benchmark_sends_what_it_is_asked_and_refuses_bad_actions() -> None:
         TabletopBenchmark(task_ids=["tabletop/nothing-v0"])
     plain = TabletopBenchmark(task_ids=[TASK], image_size=32, send_wrist_image=False)
     try:
-        assert set(plain.make_obs(plain.reset({**task, "episode_idx": 0}), task)) == {"images", "state",
-                                                                                       "task_description"}  # fmt: skip
+        anyio.run(plain.start_episode, {**task, "episode_idx": 0})
+        assert set(anyio.run(plain.get_observation)) == {"images", "state", "task_description"}
     finally:
         plain.cleanup()
 

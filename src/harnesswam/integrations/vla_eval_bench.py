@@ -57,6 +57,7 @@ class TabletopBenchmark(_base.StepBenchmark):
         self.send_wrist_image, self.send_state, self.send_sim_state = send_wrist_image, send_state, send_sim_state
         self._episode: Any = None  # the TabletopEpisode of the current task (reused across its episodes)
         self._seed: int | None = None
+        self._runs = 0  # episodes reset so far: tells a served executor's mirror one episode from the next
 
     # ----- tasks and episodes --------------------------------------------------------------------------------------
     def get_tasks(self) -> list[dict[str, Any]]:
@@ -69,8 +70,10 @@ class TabletopBenchmark(_base.StepBenchmark):
         if self._episode is None or self._episode.env.task_id != task_id:
             self.cleanup()
             self._episode = make_tabletop(task_id, image_size=self.image_size)
-        self._seed = self.seed + int(task.get("episode_idx", 0))
-        return self._episode.env.reset(self._seed)
+        self._seed, self._runs = self.seed + int(task.get("episode_idx", 0)), self._runs + 1
+        obs = self._episode.env.reset(self._seed)
+        self._recorder.record_video(obs.agent_rgb)
+        return obs
 
     def step(self, action: dict[str, Any]) -> Any:
         raw = action.get("actions") if isinstance(action, dict) else None
@@ -84,6 +87,7 @@ class TabletopBenchmark(_base.StepBenchmark):
                 " (a server replying whole chunks needs chunk_size set)"
             )
         obs = self._episode.env.step(row)
+        self._recorder.record_video(obs.agent_rgb)
         stages = self._episode.judge.stage_status()
         done = (bool(stages) and all(stages)) or obs.step >= self._episode.env.step_budget
         reward = float(np.mean(stages)) if stages else 0.0
@@ -99,7 +103,7 @@ class TabletopBenchmark(_base.StepBenchmark):
             from harnesswam.wam.websocket import SIM_STATE_KEY
 
             out[SIM_STATE_KEY] = self._episode.privileged.world_state()
-            out[EPISODE_KEY] = {"task": self._episode.env.task_id, "seed": self._seed}
+            out[EPISODE_KEY] = {"task": self._episode.env.task_id, "seed": self._seed, "run": self._runs}
         return out
 
     def get_step_result(self, step_result: Any) -> dict[str, Any]:

@@ -80,6 +80,13 @@ class WAMModelServer(_predict.PredictModelServer):
             chunk = self.wam.infer(self.mapping.observation(obs, ctx.step))
         return {"actions": np.asarray(chunk.actions, dtype=np.float64)}
 
+    def _normalize_result(self, result: dict[str, Any], ctx: Any) -> dict[str, Any]:
+        """vla-eval's trim to `chunk_size`, without its cast to float32: our joint targets stay float64, so a served
+        WAM gives the same actions as in process (vla-eval decodes any float dtype)."""
+        actions = np.asarray(result["actions"], dtype=np.float64)
+        size = self._get_chunk_size(ctx)
+        return {**result, "actions": actions[:size] if size is not None and actions.ndim == 2 else actions}
+
     def get_observation_params(self) -> dict[str, Any]:
         return dict(self._params)
 
@@ -111,8 +118,10 @@ def scripted_model_server(
 
     Each observation's ``"harnesswam/sim_state"`` overwrites the mirror before the executor reads it. When an
     observation also names its episode (``"harnesswam/episode"``: ``{task, seed}``, which our tabletop benchmark
-    sends with the state), a mirror and an executor of that episode replace the current ones first, so one server
-    serves a whole evaluation; without it the server serves the one episode it was started for."""
+    sends with the state, with its own episode counter), a new mirror and executor of that episode replace the current
+    ones first, as in process each episode has its own executor; one server then serves a whole evaluation. Without
+    it the server serves the one episode it was started for, every skill of it (vla-eval episodes are skills when
+    `VlaEvalWAM` is the client)."""
     from harnesswam.envs.tabletop.core import JOINT_HI, JOINT_LO, TabletopSim
     from harnesswam.envs.tabletop.env import TabletopPrivileged
     from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
@@ -127,16 +136,14 @@ def scripted_model_server(
         """The executor of the mirror episode, rebuilt when an observation names another episode."""
 
         def __init__(self) -> None:
-            self.episode: tuple[str, int] | None = None
-            self.load(task, seed)
+            self.episode: dict[str, Any] = {}
+            self.load({"task": task, "seed": seed})
 
-        def load(self, task_id: str, episode_seed: int) -> None:
-            if self.episode == (task_id, episode_seed):
-                return
-            sim = TabletopSim(task_id, render=False)  # the mirror: nothing steps it, each request overwrites it
-            sim.reset(episode_seed)
-            self.sim, self.episode = sim, (task_id, episode_seed)
-            self.executor = ScriptedExecutor(TabletopPrivileged(sim), failures=config, seed=episode_seed)
+        def load(self, episode: dict[str, Any]) -> None:
+            sim = TabletopSim(episode["task"], render=False)  # the mirror: nothing steps it, each request overwrites it
+            sim.reset(episode["seed"])
+            self.sim, self.episode = sim, dict(episode)
+            self.executor = ScriptedExecutor(TabletopPrivileged(sim), failures=config, seed=episode["seed"])
 
         @property
         def metadata(self) -> dict[str, Any]:
@@ -156,9 +163,9 @@ def scripted_model_server(
             if not (
                 isinstance(episode, dict) and isinstance(episode.get("task"), str) and type(episode.get("seed")) is int
             ):
-                raise UserError(f"{EPISODE_KEY!r} must be a map {{task: str, seed: int}}, got {episode!r:.80}")
-            if wam.episode != (episode["task"], episode["seed"]):
-                wam.load(episode["task"], episode["seed"])
+                raise UserError(f"{EPISODE_KEY!r} must be a map {{task: str, seed: int, ...}}, got {episode!r:.80}")
+            if wam.episode != episode:
+                wam.load(episode)
                 server._prompts.clear()  # a new episode's executor starts from a reset
         state = observation.get(SIM_STATE_KEY)
         if not isinstance(state, dict):

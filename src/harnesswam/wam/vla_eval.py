@@ -182,7 +182,9 @@ class VlaEvalMapping:
             raise WAMProtocolError(f"observation: {self.images_key!r} must be a map of camera -> image")
         views = []
         for key in (self.agent_camera, self.wrist_camera):
-            image = images.get(key) if key else None
+            if key is None:
+                raise UserError("a served WAM reads both views: the VlaEvalMapping needs agent_camera and wrist_camera")
+            image = images.get(key)
             if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
                 raise WAMProtocolError(
                     f"observation: images[{key!r}] must be an HxWx3 uint8 image, got {_describe(image)}"
@@ -308,7 +310,8 @@ class VlaEvalWAM:
         if not self._episode_open:
             return
         self._episode_open = False
-        self._send("episode_end", self._result())
+        if self._ws is not None:  # a connection that is gone took its episode with it
+            self._send("episode_end", self._result())
 
     def _result(self) -> dict[str, Any]:
         return {"metrics": {}, "steps": self._steps, "elapsed_sec": round(time.monotonic() - self._t0, 3)}
@@ -362,6 +365,8 @@ class VlaEvalWAM:
             self._drop()
             raise
         if kind == "error":
+            if got != seq:  # the error of a message without a reply (episode_start): the reply to `seq` may follow
+                self._drop()
             raise WAMProtocolError(
                 f"the vla-eval server at {self.url} answered with an error: {payload.get('error')!r:.300}"
             )
