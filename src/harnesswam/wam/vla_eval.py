@@ -5,11 +5,13 @@ sends ``hello`` on connect and reads the server's ``hello`` (its name, capabilit
 `reset(prompt)` ends the open episode (``episode_end``) and starts one carrying the prompt (``episode_start``
 ``{task: {name: prompt, ...}}``), so a vla-eval server that keeps per-episode state clears it on each subgoal
 change; `infer` sends ``observation`` ``{images: {camera: HxWx3 uint8}, state, task_description}`` and reads the
-``action`` with the same ``seq`` (``{actions: (D,) or (H, D)}``); an ``error`` reply (the connection stays open) is
-a `WAMProtocolError`. Arrays travel inline as ``{"__ndarray__": True, data, dtype, shape}`` (str keys; numpy
-scalars as plain numbers, as vla-eval sends them); only bool, int, uint and float dtypes pass, in both directions.
-Images go out ``raw`` by default (vla-eval's own default, PNG, costs ~80 ms a call); ``png`` and ``jpeg`` (Pillow)
-are accepted too. Replies are decoded from ``__ndarray__`` only: nothing is unpickled or image-decoded.
+``action`` with the same ``seq`` (``{actions: (D,) or (H, D)}``); an ``error`` reply is a `WAMProtocolError` (the
+connection stays open, as in vla-eval, unless the error answers an earlier message). Arrays travel inline as
+``{"__ndarray__": True, data, dtype, shape}`` (str keys; numpy scalars as plain numbers, as vla-eval sends them);
+only bool, int, uint and float dtypes pass, in both directions.
+Images go out ``raw`` by default (vla-eval's own default, PNG, costs tens of ms a call to encode two 256² views);
+``png`` and ``jpeg`` (Pillow) are accepted too. Replies are decoded from ``__ndarray__`` only: nothing is unpickled
+or image-decoded, and no message over `max_message_bytes` is decoded.
 
 Every reply is validated (`KeyMapping.chunk`: shape, finite, limits) before an action is returned. Connection:
 `connect_retries` attempts at start with doubling backoff; a reply must arrive within `timeout` seconds; a
@@ -40,7 +42,7 @@ PROTOCOL_VERSION = 1  # vla-eval's wire protocol version
 MESSAGE_TYPES = ("hello", "observation", "action", "episode_start", "episode_end", "error")
 IMAGE_FORMATS = ("raw", "png", "jpeg")  # how HxWxC uint8 images go out (raw: plain arrays)
 ALLOWED_KINDS = "biuf"  # the dtype kinds vla-eval accepts: bool, int, uint, float
-EPISODE_KEY = "harnesswam/episode"  # {task, seed} of the episode a mirror state belongs to (our benchmark sends it)
+EPISODE_KEY = "harnesswam/episode"  # {task, seed, run}: the episode a mirror state belongs to (our benchmark's)
 
 
 # ----- wire format -------------------------------------------------------------------------------------------------
