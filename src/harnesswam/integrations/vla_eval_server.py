@@ -58,6 +58,10 @@ class WAMModelServer(_predict.PredictModelServer):
         self._prompts: dict[str, str | None] = {}  # per session: the prompt the WAM was last reset with
         self._lock = threading.Lock()  # the WAM's state is shared by every session
 
+    def restart(self) -> None:
+        """Reset the WAM at every session's next observation (its state was replaced)."""
+        self._prompts.clear()
+
     async def on_episode_start(self, config: dict[str, Any], ctx: Any) -> None:
         await super().on_episode_start(config, ctx)
         self._prompts[ctx.session_id] = None  # reset at the next observation
@@ -83,6 +87,8 @@ class WAMModelServer(_predict.PredictModelServer):
     def _normalize_result(self, result: dict[str, Any], ctx: Any) -> dict[str, Any]:
         """vla-eval's trim to `chunk_size`, without its cast to float32: our joint targets stay float64, so a served
         WAM gives the same actions as in process (vla-eval decodes any float dtype)."""
+        if result.get("actions") is None:
+            return result
         actions = np.asarray(result["actions"], dtype=np.float64)
         size = self._get_chunk_size(ctx)
         return {**result, "actions": actions[:size] if size is not None and actions.ndim == 2 else actions}
@@ -117,7 +123,7 @@ def scripted_model_server(
     """The scripted executor (oracle) as a vla-eval model server over a mirror episode of `task` reset with `seed`.
 
     Each observation's ``"harnesswam/sim_state"`` overwrites the mirror before the executor reads it. When an
-    observation also names its episode (``"harnesswam/episode"``: ``{task, seed}``, which our tabletop benchmark
+    observation also names its episode (``"harnesswam/episode"``: ``{task, seed, run}``, which our tabletop benchmark
     sends with the state, with its own episode counter), a new mirror and executor of that episode replace the current
     ones first, as in process each episode has its own executor; one server then serves a whole evaluation. Without
     it the server serves the one episode it was started for, every skill of it (vla-eval episodes are skills when
@@ -166,7 +172,7 @@ def scripted_model_server(
                 raise UserError(f"{EPISODE_KEY!r} must be a map {{task: str, seed: int, ...}}, got {episode!r:.80}")
             if wam.episode != episode:
                 wam.load(episode)
-                server._prompts.clear()  # a new episode's executor starts from a reset
+                server.restart()  # a new episode's executor starts from a reset
         state = observation.get(SIM_STATE_KEY)
         if not isinstance(state, dict):
             raise UserError(
