@@ -113,18 +113,25 @@ def test_vla_evals_client_gets_the_scripted_executors_actions() -> None:
     assert len(actions) == 30 and np.ptp(np.array(actions)[:, :7], axis=0).max() > 0.05  # the arm moves
 
 
-def test_our_client_drives_the_served_executor_and_a_missing_state_is_an_error() -> None:
-    ep = _episode()
+def test_our_client_drives_the_served_executor_as_in_process_and_a_missing_state_is_an_error() -> None:
+    remote_ep, local_ep = _episode(), _episode()
+    local = ScriptedExecutor(local_ep.privileged, failures=FailureConfig.off(), seed=SEED)
+    local.reset(PICK)
     with serve_background(scripted_model_server(TASK, SEED, failures=False)) as handle:
-        with VlaEvalWAM(handle.url, timeout=10, sim_state=ep.privileged.world_state) as wam:
+        with VlaEvalWAM(handle.url, timeout=10, sim_state=remote_ep.privileged.world_state) as wam:
             assert wam.metadata["observation_params"] == {"send_sim_state": True}
             wam.reset(PICK)
-            chunk = wam.infer(ep.env.observe())
-            assert chunk.actions.shape == (1, 8) and np.all(np.isfinite(chunk.actions))
+            for _ in range(2):  # two chunks of 10: one action per infer
+                for row in local.infer(local_ep.env.observe()).actions:
+                    chunk = wam.infer(remote_ep.env.observe())
+                    assert chunk.actions.shape == (1, 8)
+                    np.testing.assert_array_equal(chunk.actions[0], row)
+                    remote_ep.env.step(chunk.actions[0])
+                    local_ep.env.step(row)
         with VlaEvalWAM(handle.url, timeout=10) as wam:
             wam.reset(PICK)
             with pytest.raises(WAMProtocolError, match="harnesswam/sim_state"):
-                wam.infer(ep.env.observe())
+                wam.infer(remote_ep.env.observe())
 
 
 def test_vla_evals_orchestrator_runs_the_tabletop_benchmark_against_the_served_executor(tmp_path: Path) -> None:
