@@ -20,6 +20,8 @@ import vla_eval
 from vla_eval.api import serve_background
 from vla_eval.connection import Connection
 
+from cli_checks import one_line_error
+from harnesswam.cli import main
 from harnesswam.envs.tabletop.env import TabletopEpisode, make_tabletop
 from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
 from harnesswam.errors import UserError, WAMProtocolError
@@ -204,3 +206,12 @@ def test_the_command_serves_vla_eval_and_answers_health() -> None:
         t0 = time.monotonic()
         proc.wait(timeout=10)
     assert proc.returncode == 143 and time.monotonic() - t0 < 10
+
+
+def test_without_vla_eval_the_command_names_the_extra(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delitem(sys.modules, "harnesswam.integrations.vla_eval_server")
+    monkeypatch.setitem(sys.modules, "vla_eval.model_servers.predict", None)  # an import of it now fails
+    assert main(["serve-wam", "--task", TASK, "--seed", "0", "--protocol", "vla-eval", "--port", "0"]) == 2
+    one_line_error(capsys, "pip install 'harnesswam[vla-eval]'")
