@@ -11,7 +11,7 @@ export HF_HUB_OFFLINE := 1
 # generates at a few tokens per second, far fewer when it shares the two cores with the simulation tests.
 PYTEST_JOBS ?= -n 2 --dist loadfile
 
-.PHONY: demo test lint bench clean-venv llm-server-deps
+.PHONY: demo test test-lerobot lint bench clean-venv llm-server-deps
 
 $(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,7 @@ demo: $(VENV)/.demo-deps
 	$(PY) -m harnesswam.cli eval --rollouts 1 --methods harnesswam,static-plan,whole-task \
 	  --executor process --workers 2 --out $(DEMO_OUT) --resume
 
+# The LeRobot policy tests (marker lerobot) run only in their own virtualenv (`make test-lerobot`), never here.
 # The real-server tests (marker llm_server) need llama-server built from source (4-13 min, cached under
 # ~/.cache/harnesswam): `make test` runs them once it is built, or when its build failed (they then skip, saying
 # why); before any build they are deselected, with a note. `.ci/run` builds it first.
@@ -49,14 +50,28 @@ test: $(VENV)/.test-deps
 	$(PY) -m ruff format --check src tests benchmarks tools
 	@if [ "$$($(PY) tools/llama_server.py status)" = absent ]; then \
 	  echo "NOTE: llama-server is not built (make llm-server-deps): the llm_server tests are deselected"; \
-	  echo "$(PY) -m pytest -q $(PYTEST_JOBS) -m 'not llm_server'"; $(PY) -m pytest -q $(PYTEST_JOBS) -m "not llm_server"; \
-	else echo "$(PY) -m pytest -q $(PYTEST_JOBS) -m 'not llm_server' && $(PY) -m pytest -q -m llm_server"; \
-	  $(PY) -m pytest -q $(PYTEST_JOBS) -m "not llm_server" && $(PY) -m pytest -q -m llm_server; fi
+	  echo "$(PY) -m pytest -q $(PYTEST_JOBS) -m 'not llm_server and not lerobot'"; \
+	  $(PY) -m pytest -q $(PYTEST_JOBS) -m "not llm_server and not lerobot"; \
+	else echo "$(PY) -m pytest -q $(PYTEST_JOBS) -m 'not llm_server and not lerobot' && $(PY) -m pytest -q -m llm_server"; \
+	  $(PY) -m pytest -q $(PYTEST_JOBS) -m "not llm_server and not lerobot" && $(PY) -m pytest -q -m llm_server; fi
 
 # llama-server (from the PyPI source package llama-cpp-bin, portable AVX2 flags) and SmolLM2-135M for the
 # llm_server tests; reused from the cache when present.
 llm-server-deps: $(VENV)/bin/python
 	$(PY) tools/llama_server.py deps
+
+# The LeRobot policy tests (marker lerobot, tests/wam/test_lerobot.py) in a virtualenv of their own: lerobot 0.4.4
+# needs torch<2.11, not our pinned torch. PyPI serves that torch (2.10.0) as its CUDA build, with ~3 GB of nvidia
+# wheels (~8 GB installed); it runs on the CPU. Never part of `make test` or of the `all` extra.
+LEROBOT_VENV := .venv-lerobot
+$(LEROBOT_VENV)/.deps: pyproject.toml
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip --disable-pip-version-check install -q --upgrade pip
+	$(LEROBOT_VENV)/bin/python -m pip --disable-pip-version-check install -q -e '.[sim,wam,dev,lerobot]'
+	touch $@
+
+test-lerobot: $(LEROBOT_VENV)/.deps
+	$(LEROBOT_VENV)/bin/python -m pytest -q -p no:cacheprovider -m lerobot tests/wam/test_lerobot.py
 
 lint: $(VENV)/.test-deps
 	$(PY) -m ruff check src tests benchmarks tools

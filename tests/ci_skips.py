@@ -31,9 +31,25 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> objec
         _fail(report)
 
 
+# Test modules that need a virtualenv of their own (marker -> the module they importorskip): their collection skip
+# is not a failure when the run's -m expression deselects that marker (`make test` runs -m "... and not lerobot").
+OWN_VENV = {"lerobot": "lerobot"}
+
+
+def _deselected(collector: pytest.Collector, report: pytest.CollectReport) -> bool:
+    from _pytest.mark.expression import Expression
+
+    expr = collector.config.getoption("markexpr", "") or ""
+    for marker, module in OWN_VENV.items():
+        selects = Expression.compile(expr).evaluate(lambda name, marker=marker, **_: name == marker) if expr else True
+        if f"could not import {module!r}" in _reason(report) and not selects:
+            return True
+    return False
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_make_collect_report(collector: pytest.Collector) -> object:
     outcome = yield
     report = outcome.get_result()
-    if _strict() and report.skipped:  # a module-level skip or importorskip
+    if _strict() and report.skipped and not _deselected(collector, report):  # a module-level skip or importorskip
         _fail(report)
