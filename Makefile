@@ -61,8 +61,8 @@ llm-server-deps: $(VENV)/bin/python
 	$(PY) tools/llama_server.py deps
 
 # The LeRobot policy tests (marker lerobot, tests/wam/test_lerobot.py) in a virtualenv of their own: lerobot 0.4.4
-# needs torch<2.11, not our pinned torch. PyPI serves that torch (2.10.0) as its CUDA build, with ~3 GB of nvidia
-# wheels (~8 GB installed); it runs on the CPU. Never part of `make test` or of the `all` extra.
+# needs torch<2.11, not our pinned torch. PyPI serves that torch (2.10.0) as its CUDA build: with its nvidia and
+# triton wheels the virtualenv takes ~8 GB. It runs on the CPU. Never part of `make test` or of the `all` extra.
 LEROBOT_VENV := .venv-lerobot
 $(LEROBOT_VENV)/.deps: pyproject.toml
 	$(PYTHON) -m venv $(LEROBOT_VENV)
