@@ -39,7 +39,7 @@ from harnesswam.runtime.run import LoopOutcome
 from harnesswam.runtime.trace import Trace
 from harnesswam.skills.capabilities import CapabilityProfile
 from harnesswam.types import Decision, DecisionKind, Event, EventKind, ExitStatus, Observation, Outcome
-from harnesswam.wam.base import WAM
+from harnesswam.wam.base import WAM, feed_back, takes_feedback
 
 METHODS = ("harnesswam", "static-plan", "whole-task", ORACLE_METHOD)
 
@@ -94,15 +94,22 @@ class WholeTask:
             )
             with timer.part("wam"):
                 wam.reset(env.instruction)
+            keep = takes_feedback(wam)
             while obs.step < env.step_budget:
                 with timer.part("wam"):
                     chunk = wam.infer(obs)
+                executed = []
                 for action in chunk.actions:
                     with timer.part("sim"):
                         obs = env.step(action)
+                        if keep:  # fed back after the chunk: deferred views must be rendered before the next step
+                            obs.views()
+                            executed.append(obs)
                     trace.frame(obs, None, node)
                     if obs.step >= env.step_budget:
                         break
+                with timer.part("wam"):
+                    feed_back(wam, executed)
             trace.write("node_end", obs.step, node=node, outcome="done", failure=None, reason=reason)
         except Exception as exc:  # the WAM or the env failed: status error, a complete trace
             status, reason = ExitStatus.ERROR, f"{type(exc).__name__}: {exc}"

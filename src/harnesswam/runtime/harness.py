@@ -38,7 +38,7 @@ from harnesswam.types import (
     Observation,
     Terminated,
 )
-from harnesswam.wam.base import WAM
+from harnesswam.wam.base import WAM, feed_back
 
 T = TypeVar("T")
 D = DecisionKind
@@ -172,14 +172,16 @@ class Harness:
                 return
 
     def _fast_loop(self, run: Run, node: Node, recent: deque[ProgressEstimate]) -> list[Event]:
-        """Infer one chunk and execute it, pushing each observation to the progress model; stop at an event."""
-        timer, first, events = self.trace.timer, run.obs.step + 1, []
+        """Infer one chunk and execute it, pushing each observation to the progress model; stop at an event. The
+        executed observations go back to a WAM that takes feedback (`wam.base.feed_back`)."""
+        timer, first, events, executed = self.trace.timer, run.obs.step + 1, [], []
         with timer.part("wam"):
             chunk = run.wam.infer(run.obs)
         for action in chunk.actions:
             with timer.part("sim"):
                 run.obs = run.env.step(action)
                 run.obs.views()  # the progress model reads them: rendered here, timed as simulation
+            executed.append(run.obs)
             with timer.part("progress"):
                 estimate = self.progress.push(run.obs)
             recent.append(estimate)
@@ -187,6 +189,8 @@ class Harness:
             events = self.parts.events.update(estimate, dict(run.state.graph.bindings))
             if events or run.left == 0:
                 break
+        with timer.part("wam"):
+            feed_back(run.wam, executed)
         n = run.obs.step - first + 1
         if n > 0:
             shown = list(recent)[-n:]
