@@ -12,6 +12,11 @@
   them: it must call `feedback` before the next `infer`, which otherwise raises instead of running on a model
   whose memory silently lacks a chunk.
 
+For the served scripted executor only (`harnesswam serve-wam`, the oracle served remotely to test the wire path),
+a client given `sim_state` sends ``"harnesswam/sim_state"`` and a client given `episode` sends
+``"harnesswam/episode"`` with every request: ``{"task", "seed", "id" (this client's), "start" (True on its first
+request), "resets" (the prompts of every reset since the last infer)}``, so one server mirrors many episodes.
+
 Every reply is validated (`KeyMapping.chunk`: shape, dtype, finite, limits) before an action is returned.
 Connection: `connect_retries` attempts at start with doubling backoff (bounded in total by their sum); a reply
 must arrive within `timeout` seconds; a connection lost mid-episode is re-opened once (the lingbot-va dialect
@@ -21,8 +26,12 @@ a server that infers on its event loop cannot answer them during a long call.
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable, Sequence
+import urllib.parse
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -35,9 +44,66 @@ from harnesswam.wam.mapping import KeyMapping
 
 DIALECTS = ("openpi", "lingbot-va")
 SIM_STATE_KEY = "harnesswam/sim_state"  # request key of the simulator state sent when `sim_state` is given
+EPISODE_KEY = "harnesswam/episode"  # request key of the episode announcement sent when `episode` is given
 DEFAULT_TIMEOUT = 30.0  # seconds a reply may take (a pi0.5 call on a GPU is ~0.1 s; LingBot-VA's ~1 s)
 MESSAGE_TOO_BIG = 1009  # the close code websockets sends when a message is over max_size
 KEYFRAMES_PER_FRAME = 4  # LingBot-VA's VAE compresses 4 frames into one latent: a key frame every S // 4 steps
+KEY_PRESETS = {"openpi-libero": KeyMapping.openpi_libero, "lingbot-libero": KeyMapping.lingbot_libero,
+               "harnesswam": KeyMapping.harnesswam}  # fmt: skip
+DEFAULT_KEYS = {"openpi": "openpi-libero", "lingbot-va": "lingbot-libero"}  # the preset that fits each dialect
+ORACLE_KEYS = "harnesswam"  # the preset of `harnesswam serve-wam`: the one that sends sim state and the episode
+
+
+def check_url(url: str) -> str:
+    """`url` if it is a ws:// or wss:// address with a host and a port in 1..65535 (or none) and no credentials."""
+    try:
+        parts = urllib.parse.urlsplit(url)
+        port = parts.port
+    except ValueError as exc:
+        raise UserError(f"bad WAM server url {url!r}: {exc}") from None
+    if parts.scheme not in ("ws", "wss"):
+        raise UserError(f"a WAM server url starts with ws:// or wss://, got {url!r}")
+    if not parts.hostname:
+        raise UserError(f"a WAM server url names a host, e.g. ws://127.0.0.1:8000, got {url!r}")
+    if port == 0:
+        raise UserError(f"bad WAM server url {url!r}: port 0 (give the port the server listens on, 1..65535)")
+    if parts.username is not None or parts.password is not None:
+        raise UserError(f"a WAM server url must not carry credentials (user:password@), got a url for {parts.hostname}")
+    return url
+
+
+@dataclass(frozen=True)
+class RemoteWAM:
+    """A WAM server each episode connects to (`--wam ws://...`): settings only, picklable, no secrets; an
+    evaluation's manifest records every field."""
+
+    url: str  # ws://HOST:PORT (check_url)
+    protocol: str = "openpi"  # one of DIALECTS
+    keys: str | None = None  # one of KEY_PRESETS (None: DEFAULT_KEYS[protocol], resolved here)
+    timeout: float = DEFAULT_TIMEOUT  # seconds a reply may take
+
+    def __post_init__(self) -> None:
+        check_url(self.url)
+        if self.protocol not in DIALECTS:
+            raise UserError(f"unknown WAM protocol {self.protocol!r}; choose one of {', '.join(DIALECTS)}")
+        if self.keys is None:
+            object.__setattr__(self, "keys", DEFAULT_KEYS[self.protocol])
+        if self.keys not in KEY_PRESETS:
+            raise UserError(f"unknown WAM key preset {self.keys!r}; choose one of {', '.join(KEY_PRESETS)}")
+        if not (isinstance(self.timeout, int | float) and math.isfinite(self.timeout) and self.timeout > 0):
+            raise UserError(f"the WAM timeout must be a positive number of seconds, got {self.timeout!r}")
+
+    @property
+    def oracle(self) -> bool:
+        """Whether these are the keys of the served scripted executor (which reads the client's sim state)."""
+        return self.keys == ORACLE_KEYS
+
+    def client(self, sim_state: Callable[[], Any] | None = None, episode: Mapping[str, Any] | None = None,
+               connect: bool = True, connect_retries: int = 5) -> WebsocketWAM:  # fmt: skip
+        """A `WebsocketWAM` with these settings (one per episode); `sim_state` and `episode` as in its docs."""
+        mapping = KEY_PRESETS[self.keys]()
+        return WebsocketWAM(self.url, self.protocol, mapping, timeout=self.timeout, connect_retries=connect_retries,
+                            sim_state=sim_state, episode=episode, connect=connect)  # fmt: skip
 
 
 class WebsocketWAM:
@@ -54,11 +120,14 @@ class WebsocketWAM:
         reconnects: int = 1,
         max_message_bytes: int = codec.MAX_MESSAGE_BYTES,
         sim_state: Callable[[], Any] | None = None,
+        episode: Mapping[str, Any] | None = None,
+        connect: bool = True,
     ) -> None:
+        """`episode` (``{"task": ..., "seed": ...}``) is announced with every request (module docstring); with
+        `connect` False the connection opens at the first message, so an unreachable server fails that call."""
         if dialect not in DIALECTS:
             raise UserError(f"unknown WAM dialect {dialect!r}; expected one of {DIALECTS}")
-        if not url.startswith(("ws://", "wss://")):
-            raise UserError(f"a WAM server url starts with ws:// or wss://, got {url!r}")
+        check_url(url)
         if not (timeout > 0 and backoff >= 0 and connect_retries >= 1 and reconnects >= 0):
             raise UserError(
                 f"timeout must be > 0, backoff >= 0, connect_retries >= 1 and reconnects >= 0; got {timeout}, "
@@ -68,13 +137,18 @@ class WebsocketWAM:
         self.mapping = mapping or (KeyMapping.lingbot_libero() if dialect == "lingbot-va" else KeyMapping())
         self._retries, self._backoff, self._reconnects_left = connect_retries, backoff, reconnects
         self._max_bytes, self._sim_state = max_message_bytes, sim_state
+        self._episode = None if episode is None else {**episode, "id": uuid.uuid4().hex}
+        self._announced = False  # the episode's first request was answered
+        self._resets: list[str] = []  # prompts reset since the last infer (announced with the episode)
+        self._opened = False  # a connection was opened once (after that a lost one counts against `reconnects`)
         self._ws: Any = None
         self._server_metadata: dict[str, Any] = {}
         self._prompt: str | None = None
         self._fresh = False  # a reset happened and no infer since (the reset flag, LingBot-VA's frame skip)
         self._pending: np.ndarray | None = None  # lingbot-va: the raw actions of the chunk awaiting feedback
         self._executable = 0  # lingbot-va: actions in that chunk (after the first-frame skip)
-        self._connect()
+        if connect:
+            self._connect()
 
     # ----- protocol ------------------------------------------------------------------------------------------------
     @property
@@ -89,6 +163,7 @@ class WebsocketWAM:
         if not isinstance(prompt, str):
             raise UserError(f"reset: the prompt must be a string, got {prompt!r}")
         self._prompt, self._fresh, self._pending = prompt, True, None
+        self._resets.append(prompt)
         if self.dialect == "lingbot-va":
             self._call({"reset": True, "prompt": prompt})
 
@@ -105,8 +180,11 @@ class WebsocketWAM:
             request[self.mapping.reset_key] = True
         if self._sim_state is not None:
             request[SIM_STATE_KEY] = self._sim_state()
+        if self._episode is not None:
+            request[EPISODE_KEY] = {**self._episode, "start": not self._announced, "resets": list(self._resets)}
         t0 = time.perf_counter()
         reply = self._call(request)
+        self._announced, self._resets = True, []
         raw = self.mapping.raw_actions(reply)
         skip = 1 if self.mapping.skip_first_frame and self._fresh and self.mapping.layout != "horizon_dim" else 0
         info = {"round_trip_ms": (time.perf_counter() - t0) * 1e3, "server_timing": reply.get("server_timing")}
@@ -167,7 +245,7 @@ class WebsocketWAM:
             if not isinstance(meta, dict):
                 self.close()
                 raise WAMProtocolError(f"the WAM server at {self.url} sent metadata that is not a map: {meta!r:.80}")
-            self._server_metadata = meta
+            self._server_metadata, self._opened = meta, True
             return
         raise WAMConnectionError(
             f"cannot reach the WAM server at {self.url} after {self._retries} attempts: {type(last).__name__}: {last}"
@@ -192,6 +270,8 @@ class WebsocketWAM:
         """Send `request`, return the decoded reply; reconnect once when the connection was lost."""
         exceptions = require("websockets.exceptions", "wam")
         data = codec.pack(request)
+        if not self._opened:  # `connect=False`: the first message opens the connection
+            self._connect()
         while True:
             try:
                 if self._ws is None:
