@@ -110,6 +110,50 @@ def test_bad_run_arguments_are_one_line_and_nothing_is_written(
     assert list(tmp_path.iterdir()) == []
 
 
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as sock:  # nothing listens on it once closed
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+WAM_COMMANDS = {
+    "run": ["run", "--task", TASK, "--seed", "0"],
+    "eval": ["eval", "--tasks", TASK, "--rollouts", "1", "--methods", "harnesswam"],
+}
+
+
+@pytest.mark.parametrize("command", sorted(WAM_COMMANDS))
+@pytest.mark.parametrize(
+    ("flags", "words"),
+    [
+        (["--wam", "http://127.0.0.1:8000"], "--wam must be scripted or a ws://HOST:PORT"),
+        (["--wam", "lingbot"], "--wam must be scripted or a ws://HOST:PORT (or wss://) server url, got 'lingbot'"),
+        (["--wam", "ws://127.0.0.1:70000"], "--wam: bad WAM server url 'ws://127.0.0.1:70000': Port out of range"),
+        (["--wam", "ws://127.0.0.1:0"], "port 0"),
+        (["--wam", "ws://:8000"], "names a host"),
+        (["--wam", "ws://me:hunter2@127.0.0.1:8000"], "must not carry credentials"),
+        (["--wam", "ws://127.0.0.1:8000", "--wam-protocol", "grpc"], "unknown WAM protocol 'grpc'; choose one of"),
+        (["--wam", "ws://127.0.0.1:8000", "--wam-keys", "libero"], "unknown WAM key preset 'libero'"),
+        (["--wam", "ws://127.0.0.1:8000", "--wam-timeout", "0"], "timeout must be a positive number of seconds"),
+        (["--wam", "ws://127.0.0.1:8000", "--failures", "off"], "a served executor takes them from"),
+        (["--wam-keys", "harnesswam"], "--wam-keys is for --wam ws://HOST:PORT"),
+        (["--wam-protocol", "lingbot-va", "--wam-timeout", "5"], "--wam-protocol, --wam-timeout are for --wam ws://"),
+        (["--wam", "ws://127.0.0.1:{closed}"], "cannot reach the WAM server at ws://127.0.0.1:{closed} after 5"),
+    ],
+)
+def test_bad_wam_options_are_one_line_before_any_work(
+    tmp_path: Path, capsys: pytest.CaptureFixture, command: str, flags: list[str], words: str
+) -> None:
+    closed = _closed_port()
+    flags = [f.format(closed=closed) for f in flags]
+    assert main([*WAM_COMMANDS[command], *flags, "--out", str(tmp_path / "out")]) == 2
+    line = one_line_error(capsys, words.format(closed=closed))
+    assert "hunter2" not in line, "no secret in an error line"
+    assert list(tmp_path.iterdir()) == [], "no manifest, no trace"
+
+
 def test_unknown_task_and_bad_seed_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert main(["run", "--task", "tabletop/sequence-refil-v0", "--seed", "0", "--out", str(tmp_path / "o")]) == 2
     one_line_error(capsys, "did you mean 'tabletop/sequence-refill-v0'")
@@ -134,6 +178,17 @@ def test_the_run_choices_are_the_runtimes_methods_and_ablations() -> None:
 
     assert tuple(m.value for m in Method) == METHODS
     assert tuple(a.value for a in Ablation) == tuple(ABLATIONS)
+
+
+def test_the_wam_option_defaults_are_the_clients() -> None:
+    from harnesswam.commands._wam_options import DEFAULT_PROTOCOL, DEFAULT_WAM_TIMEOUT_S, wam_option
+    from harnesswam.wam.websocket import DEFAULT_TIMEOUT, DIALECTS, RemoteWAM
+
+    assert DEFAULT_WAM_TIMEOUT_S == DEFAULT_TIMEOUT and DIALECTS[0] == DEFAULT_PROTOCOL
+    assert wam_option("scripted") is None
+    remote = wam_option("ws://127.0.0.1:8000", "lingbot-va", check=False)
+    assert remote == RemoteWAM("ws://127.0.0.1:8000", "lingbot-va", "lingbot-libero", 30.0)
+    assert wam_option("wss://gpu:9", check=False).keys == "openpi-libero"
 
 
 @pytest.mark.slow

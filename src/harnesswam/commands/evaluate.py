@@ -9,6 +9,16 @@ from typing import Annotated
 
 import typer
 
+from harnesswam.commands._wam_options import (
+    DEFAULT_PROTOCOL,
+    DEFAULT_WAM_TIMEOUT_S,
+    WAMKeys,
+    WAMOption,
+    WAMProtocol,
+    WAMTimeout,
+    check_reachable,
+    wam_option,
+)
 from harnesswam.commands.run import ImageSize, ProgressCkpt, ViewSize
 from harnesswam.errors import UserError
 
@@ -73,6 +83,10 @@ def eval_command(
     failures: Annotated[
         str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
     ] = "default",
+    wam: WAMOption = "scripted",
+    wam_protocol: WAMProtocol = DEFAULT_PROTOCOL,
+    wam_keys: WAMKeys = None,
+    wam_timeout: WAMTimeout = DEFAULT_WAM_TIMEOUT_S,
     resume: Annotated[bool, typer.Option("--resume", help="Skip the episodes --out already holds.")] = False,
 ) -> None:
     """Run the evaluation and print its tables (every option is checked before any episode runs)."""
@@ -102,6 +116,7 @@ def eval_command(
     chosen_ablations = [] if ablations == "none" else list(ABLATIONS) if ablations == "all" else (
         _names(ablations, tuple(ABLATIONS), "--ablations"))  # fmt: skip
     enabled, scale = failure_option(failures)
+    remote = wam_option(wam, wam_protocol, wam_keys, wam_timeout, failures, check=False)
     path = check_output_path(out)
     if path.exists() and not path.is_dir():
         raise UserError(f"--out {out} is a file; the results go into a directory")
@@ -116,11 +131,14 @@ def eval_command(
         failures=enabled,
         failure_scale=scale,
         progress_checkpoint=checkpoint,
+        wam=remote,
     )
     from harnesswam.eval import manifest
 
     if ray_address not in (None, "auto"):  # refused before the manifest is written, not after
         check_listening(ray_address)
+    if remote is not None:  # a server that is not up is one line, before the manifest and any episode
+        check_reachable(remote)
 
     config = manifest.resolved_config(plan, options, checkpoint, training_seeds)
     run = {"executor": executor.value, "workers": workers, "ray_address": ray_address}

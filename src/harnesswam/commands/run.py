@@ -26,6 +26,15 @@ from harnesswam.commands._vlm_options import (
     VLMTimeout,
     vlm_config,
 )
+from harnesswam.commands._wam_options import (
+    DEFAULT_PROTOCOL,
+    DEFAULT_WAM_TIMEOUT_S,
+    WAMKeys,
+    WAMOption,
+    WAMProtocol,
+    WAMTimeout,
+    wam_option,
+)
 from harnesswam.errors import OutputExistsError, UserError
 
 EXIT_EPISODE_ERROR = 1  # the episode ran but ended in status error (a component raised; the trace says which)
@@ -126,6 +135,10 @@ def run_command(
     failures: Annotated[
         str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
     ] = "default",
+    wam: WAMOption = "scripted",
+    wam_protocol: WAMProtocol = DEFAULT_PROTOCOL,
+    wam_keys: WAMKeys = None,
+    wam_timeout: WAMTimeout = DEFAULT_WAM_TIMEOUT_S,
     no_video: Annotated[bool, typer.Option("--no-video", help="Write no mp4.")] = False,
     force: Annotated[
         bool, typer.Option("--force", help="Write into a non-empty --out, replacing this run's outputs there.")
@@ -150,6 +163,7 @@ def run_command(
     elif base_url is not None or model is not None:
         raise UserError("--vlm-base-url and --vlm-model are for --reasoner vlm")
     spec = EpisodeSpec(task_id, seed, method.value, ablation.value if ablation is not None else "")
+    remote = wam_option(wam, wam_protocol, wam_keys, wam_timeout, failures, check=False)
     options = EpisodeOptions(
         image_size=image_size,
         view_size=view_size,
@@ -158,9 +172,14 @@ def run_command(
         reasoner=reasoner.value,
         vlm=vlm,
         progress_checkpoint=checkpoint,
+        wam=remote,
     )
     check_pair(spec, options)
     out = _check_out_dir(out, force)
+    if remote is not None:  # the last check: a server that is not up is one line, before any work
+        from harnesswam.commands._wam_options import check_reachable
+
+        check_reachable(remote)
     code = run_episode_to(out, spec, options, not no_video, force)
     if code:
         raise typer.Exit(code)

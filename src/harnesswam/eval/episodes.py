@@ -4,9 +4,15 @@ each worker and `harnesswam run` runs once.
 `EpisodeSpec` names the episode (task, seed, method, ablation): the same spec gives the same initial state, the
 same executor seed and failures, the same observation interface and the same budgets under every method and
 ablation, which is what makes a comparison matched. `EpisodeOptions` holds what is shared by every episode of an
-evaluation (image size, failure rates, reasoner, checkpoint, where traces go). `run_one(spec, options)` builds the
-env, the scripted executor (the stand-in WAM), the Task Manager and the runner, runs the episode and returns its
-`EpisodeResult`; the env is closed whatever happens.
+evaluation (image size, failure rates, reasoner, checkpoint, the WAM, where traces go). `run_one(spec, options)`
+builds the env, the WAM, the Task Manager and the runner, runs the episode and returns its `EpisodeResult`; the
+env and the WAM's connection are closed whatever happens.
+
+The WAM is the in-process scripted executor (the stand-in WAM) unless `options.wam` names a server
+(`wam.websocket.RemoteWAM`): then each episode builds its own client, in the worker that runs it, connecting at
+its first message, so a server that is gone ends that episode with status error and a written result. Only the
+``harnesswam`` key preset (the served scripted executor, an oracle) is given the episode's simulator state and
+its (task, seed) announcement; no other server sees privileged state.
 
 The Task Manager is the embedded reasoner over RGB perception, or a VLM behind an OpenAI-compatible server
 (text-only servers get the perceiver's scene description), or for ``oracle-upper-bound`` the oracle reasoner over
@@ -72,6 +78,7 @@ class EpisodeOptions:
     progress_checkpoint: Path | None = None  # None: the shipped tabletop checkpoint
     trace_dir: Path | None = None  # where each episode's trace goes (None: traces are kept in memory only)
     keyframe_size: int = 128  # side of the keyframe images in traces (0: none)
+    wam: Any = None  # a wam.websocket.RemoteWAM (url, protocol, keys, timeout); None: the in-process executor
     monitors: tuple[Any, ...] = field(default=(), compare=False)  # live watchers (single episodes only)
 
     def __post_init__(self) -> None:
@@ -79,6 +86,11 @@ class EpisodeOptions:
             raise UserError(f"unknown reasoner {self.reasoner!r}; choose one of {', '.join(REASONERS)}")
         if self.reasoner == "vlm" and self.vlm is None:
             raise UserError("the vlm reasoner needs a server: give --vlm-base-url and --vlm-model")
+        if self.wam is not None:
+            from harnesswam.wam.websocket import RemoteWAM
+
+            if not isinstance(self.wam, RemoteWAM):
+                raise UserError(f"EpisodeOptions.wam must be a RemoteWAM or None, got {type(self.wam).__name__}")
 
 
 def check_pair(spec: EpisodeSpec, options: EpisodeOptions) -> None:
@@ -110,11 +122,16 @@ class Built:
 
     def close(self) -> None:
         self.runner.trace.close()
-        self.episode.close()
+        try:
+            close = getattr(self.wam, "close", None)  # a remote WAM's connection
+            if close is not None:
+                close()
+        finally:
+            self.episode.close()
 
 
 def build(spec: EpisodeSpec, options: EpisodeOptions) -> Built:
-    """The env, the scripted executor, the Task Manager and the runner of `spec` (module docstring)."""
+    """The env, the WAM, the Task Manager and the runner of `spec` (module docstring)."""
     check_pair(spec, options)
     from harnesswam.envs.tabletop.env import make_tabletop
     from harnesswam.envs.tabletop.executor import ScriptedExecutor
@@ -136,7 +153,14 @@ def build(spec: EpisodeSpec, options: EpisodeOptions) -> Built:
         spec.task, render=True, image_size=options.image_size, view_size=options.view_size, defer_views=True
     )
     try:
-        wam = ScriptedExecutor(ep.privileged, failures=failure_config(options), seed=spec.seed)
+        wam = None
+        if options.wam is None:
+            wam = ScriptedExecutor(ep.privileged, failures=failure_config(options), seed=spec.seed)
+        elif options.wam.oracle:  # the served scripted executor mirrors this episode's world
+            episode = {"task": spec.task, "seed": spec.seed}
+            wam = options.wam.client(sim_state=ep.privileged.world_state, episode=episode, connect=False)
+        else:
+            wam = options.wam.client(connect=False)
         manager = progress = None
         if spec.method != "whole-task":
             manager = task_manager(spec.method, options, ep.privileged)
@@ -144,6 +168,8 @@ def build(spec: EpisodeSpec, options: EpisodeOptions) -> Built:
         return Built(ep, wam, make_runner(spec.method, manager, progress, profile, config, trace))
     except BaseException:
         trace.close()
+        if wam is not None and hasattr(wam, "close"):
+            wam.close()
         ep.close()
         raise
 
