@@ -132,3 +132,36 @@ def test_the_manifest_records_the_wam_and_an_earlier_manifest_resumes_with_the_s
         manifest.start(tmp_path, manifest.resolved_config(plan, remote, None, None), {}, resume=True)
     with pytest.raises(UserError, match=r"EpisodeOptions\.wam must be a RemoteWAM"):
         EpisodeOptions(wam="ws://127.0.0.1:8000")
+
+
+def test_the_served_executor_mirrors_each_announced_episode_and_refuses_what_it_does_not_hold(monkeypatch) -> None:
+    from harnesswam.commands import serve_wam
+    from harnesswam.wam.websocket import EPISODE_KEY, SIM_STATE_KEY
+
+    monkeypatch.setattr(serve_wam, "MAX_EPISODES", 2)
+    served = MirroredExecutor(RECOVERY_TASK, 0, FailureConfig.off())
+    ep = make_tabletop(TASK, render=False)
+    try:
+        ep.env.reset(SEEDS[0])
+        state = ep.privileged.world_state()
+
+        def announce(key: str, start: bool, **extra) -> dict:
+            episode = {"task": TASK, "seed": SEEDS[0], "id": key, "start": start, "resets": []} | extra
+            return {SIM_STATE_KEY: state, EPISODE_KEY: episode}
+
+        served.sync(announce("a", True))
+        served.sync(announce("a", False, resets=["pick up the purple cube", "pick up the purple cube"]))
+        assert served._current[1].prompt == "pick up the purple cube", "the extra reset was replayed"
+        served.sync(announce("b", True))
+        served.sync(announce("c", True))  # a third: the least recently used, a, is dropped
+        with pytest.raises(UserError, match="episode a is not \\(or no longer\\) mirrored here"):
+            served.sync(announce("a", False))
+        served.sync(announce("b", False))
+        with pytest.raises(UserError, match="must be a map of task, seed, id, start, resets"):
+            served.sync({SIM_STATE_KEY: state, EPISODE_KEY: {"task": TASK, "seed": "0"}})
+        with pytest.raises(UserError, match="did you mean"):
+            served.sync(announce("d", True, task="tabletop/sequence-refil-v0"))
+        with pytest.raises(UserError, match="does not fit this tabletop/transfer-bin-v0 episode"):
+            served.sync({SIM_STATE_KEY: state})  # no announcement: the default episode, of another task
+    finally:
+        ep.close()

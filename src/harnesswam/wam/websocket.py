@@ -163,7 +163,8 @@ class WebsocketWAM:
         if not isinstance(prompt, str):
             raise UserError(f"reset: the prompt must be a string, got {prompt!r}")
         self._prompt, self._fresh, self._pending = prompt, True, None
-        self._resets.append(prompt)
+        if self._episode is not None:
+            self._resets.append(prompt)
         if self.dialect == "lingbot-va":
             self._call({"reset": True, "prompt": prompt})
 
