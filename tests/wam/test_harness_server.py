@@ -1,0 +1,176 @@
+"""HarnessWAM itself as a vla-eval model server (`harnesswam serve --protocol vla-eval`): vla-eval's own orchestrator
+runs our `TabletopBenchmark` against it (the harness sends skill prompts to the mirrored scripted executor, an
+oracle) with the in-process episode's decisions; a benchmark that disconnects mid-episode stops the harness in
+bounded time with one error result written; the command answers vla-eval's health probe and refuses bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import anyio
+import numpy as np
+import pytest
+import vla_eval
+from vla_eval.api import serve_background
+from vla_eval.connection import Connection
+
+from cli_checks import one_line_error
+from harnesswam.cli import main
+from harnesswam.envs.tabletop.env import make_tabletop
+from harnesswam.eval.episodes import EpisodeOptions, EpisodeSpec, run_one
+from harnesswam.integrations.harness_server import HarnessModelServer, ServerOptions
+from harnesswam.types import EpisodeResult, ExitStatus
+from harnesswam.wam.mapping import state_vector
+from harnesswam.wam.vla_eval import EPISODE_KEY
+from harnesswam.wam.websocket import SIM_STATE_KEY
+
+TASK, SEED = "tabletop/sequence-refill-v0", 10000
+BENCH = "harnesswam.integrations.vla_eval_bench:TabletopBenchmark"
+
+
+def _records(path: str) -> list[dict]:
+    return [json.loads(line) for line in Path(path).read_text().splitlines()]
+
+
+def _decisions(records: list[dict], until: int) -> list[tuple]:
+    """The loop's story up to step `until`: every node start, decision, recovery and plan, with its step."""
+    kinds = ("node_start", "node_end", "decision", "recovery", "plan")
+    return [(r["kind"], r["step"], r.get("node"), r.get("decision")) for r in records
+            if r["kind"] in kinds and r["step"] <= until]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_vla_evals_orchestrator_runs_the_tabletop_benchmark_against_harnesswam(tmp_path: Path) -> None:
+    server = HarnessModelServer(ServerOptions(failures=False, out=tmp_path / "harness"))
+    config = {
+        "output_dir": str(tmp_path / "bench"),
+        "server": {"timeout": 60},
+        "benchmarks": [{"benchmark": BENCH, "name": "tabletop", "episodes_per_task": 1, "tasks": [TASK],
+                        "params": {"seed": SEED, "image_size": 256}}],
+    }  # fmt: skip
+    vla_eval.evaluate(server, config, docker=False)  # send_sim_state comes from the server's hello
+    aggregate = json.loads((tmp_path / "bench" / "tabletop_aggregate.json").read_text())
+    (task,) = aggregate["tasks"]
+    (episode,) = task["episodes"]
+    assert episode.get("failure_reason") is None and aggregate["mean_success"] == 1.0
+    assert episode["metrics"]["seed"] == SEED and all(episode["metrics"]["stages"].values())
+    # the one result: the benchmark's verdict, the harness's own counters, written beside its trace
+    (result,) = server.results
+    (line,) = (tmp_path / "harness" / "results.jsonl").read_text().splitlines()
+    assert EpisodeResult.from_json(json.loads(line)) == result
+    assert result.task == TASK and result.seed == SEED and all(result.stages.values()) and result.manager_calls > 0
+    assert result.steps == episode["steps"]  # every action the benchmark applied came from the harness
+    # the benchmark stops once its stages hold; the harness in process goes on to verify its goal. Up to that
+    # step, the same frames (256 px, as the benchmark renders) give the same decisions at the same steps.
+    assert result.status is ExitStatus.BUDGET and "the benchmark ended the episode" in result.reason
+    (tmp_path / "in-process").mkdir()
+    options = EpisodeOptions(image_size=256, view_size=256, failures=False, trace_dir=tmp_path / "in-process")
+    local = run_one(EpisodeSpec(TASK, SEED), options)
+    assert local.status is ExitStatus.SUCCESS and local.steps >= result.steps
+    served = _records(result.trace)
+    assert not any(r["kind"] == "keyframe" and "sim_state" in json.dumps(r) for r in served)
+    story = _decisions(served, result.steps - 1)
+    assert len(story) > 10 and sum(kind == "node_end" for kind, *_ in story) >= 3
+    assert story == _decisions(_records(local.trace), result.steps - 1)
+
+
+def _observation(ep, obs) -> dict:
+    return {"images": {"agentview": obs.agent_rgb, "wrist": obs.wrist_rgb}, "state": state_vector(obs),
+            "task_description": ep.env.instruction, SIM_STATE_KEY: ep.privileged.world_state(),
+            EPISODE_KEY: {"task": TASK, "seed": SEED, "run": 1}}  # fmt: skip
+
+
+def test_a_benchmark_that_disconnects_mid_episode_ends_the_harness_with_an_error_result(tmp_path: Path) -> None:
+    server = HarnessModelServer(ServerOptions(failures=False, out=tmp_path))
+    ep = make_tabletop(TASK, render=True, image_size=256)
+
+    async def drive(url: str) -> list[np.ndarray]:
+        conn = Connection(url, timeout=60)
+        await conn.connect()
+        assert conn.server_info["observation_params"] == {"send_sim_state": True}
+        await conn.start_episode({"task": {"name": TASK, "task_id": TASK}})
+        obs, actions = ep.env.reset(SEED), []
+        for _ in range(5):
+            reply = await conn.act(_observation(ep, obs))
+            actions.append(reply["actions"])
+            obs = ep.env.step(reply["actions"])
+        await conn.close()  # no episode_end: the benchmark is gone
+        return actions
+
+    try:
+        with serve_background(server) as handle:
+            actions = anyio.run(drive, handle.url)
+            t0 = time.monotonic()
+            while not server.results and time.monotonic() - t0 < 30:
+                time.sleep(0.05)
+    finally:
+        ep.close()
+    assert len(actions) == 5 and all(a.shape == (8,) and np.all(np.isfinite(a)) for a in actions)
+    (result,) = server.results
+    assert result.status is ExitStatus.ERROR and "the benchmark disconnected at step 5" in result.reason
+    assert result.steps == 5 and result.stages == {}  # no verdict came: none is made up
+    assert (tmp_path / "results.jsonl").read_text().count("\n") == 1
+    records = _records(result.trace)
+    assert records[-1]["kind"] == "result" and any(r["kind"] == "episode_end" for r in records)
+
+
+def test_an_observation_without_the_oracles_sim_state_is_an_error_reply() -> None:
+    async def drive(url: str) -> None:
+        conn = Connection(url, timeout=30)
+        await conn.connect()
+        await conn.start_episode({"task": {"name": TASK}})
+        image = np.zeros((8, 8, 3), np.uint8)
+        with pytest.raises(RuntimeError, match="harnesswam/sim_state"):
+            await conn.act({"images": {"agentview": image, "wrist": image}, "state": np.zeros(8),
+                            "task_description": "put the cube in the bin"})  # fmt: skip
+        await conn.end_episode({"metrics": {"success": False}, "steps": 0})
+        await conn.close()
+
+    server = HarnessModelServer(ServerOptions())
+    with serve_background(server) as handle:
+        anyio.run(drive, handle.url)
+        t0 = time.monotonic()
+        while not server.results and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+    (result,) = server.results
+    assert result.status is ExitStatus.ERROR and "before its first observation" in result.reason
+    assert result.stages == {"success": False}
+
+
+def test_the_command_serves_and_answers_health(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "harnesswam.cli", "serve", "--protocol", "vla-eval", "--port", "0",
+           "--out", str(tmp_path / "out")]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        assert "over vla-eval" in line and "oracle" in line, (line, proc.stderr.read() if proc.poll() else "")
+        url = line.split(" at ")[-1].strip()
+        with urllib.request.urlopen(url.replace("ws://", "http://") + "/health", timeout=5) as response:
+            assert response.status == 200 and json.loads(response.read()) == {"status": "ok"}
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+    assert proc.returncode == 143
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--protocol", "openpi"], ("--protocol", "vla-eval")),
+        (["--port", "70000"], ("--port",)),
+        (["--step-budget", "0"], ("--step-budget",)),
+        (["--failures", "many"], ("--failures",)),
+        (["--wam", "http://x"], ("--wam",)),
+        (["--wam-keys", "harnesswam"], ("--wam-keys", "ws://")),
+    ],
+)
+def test_bad_input_is_one_line(args: list[str], words: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["serve", *args]) == 2
+    one_line_error(capsys, *words)
