@@ -1,7 +1,9 @@
 """HarnessWAM itself as a vla-eval model server (`harnesswam serve --protocol vla-eval`): vla-eval's own orchestrator
 runs our `TabletopBenchmark` against it (the harness sends skill prompts to the mirrored scripted executor, an
 oracle) with the in-process episode's decisions; a benchmark that disconnects mid-episode stops the harness in
-bounded time with one error result written; the command answers vla-eval's health probe and refuses bad input."""
+bounded time with one error result written, as does a harness slower than the action timeout; a finished harness
+holds the arm; a served WAM inside the harness acts as the mirrored executor; the command answers vla-eval's health
+probe and refuses bad input."""
 
 from __future__ import annotations
 
@@ -174,3 +176,94 @@ def test_the_command_serves_and_answers_health(tmp_path: Path) -> None:
 def test_bad_input_is_one_line(args: list[str], words: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["serve", *args]) == 2
     one_line_error(capsys, *words)
+
+
+def _drive(url: str, ep, steps: int, episode: bool = True, end: bool = True) -> list[np.ndarray | str]:
+    """Our benchmark's side by hand: `steps` observations of `ep` (seed SEED), each action applied; an error reply
+    is kept as its message."""
+
+    async def go() -> list[np.ndarray | str]:
+        conn = Connection(url, timeout=60)
+        await conn.connect()
+        await conn.start_episode({"task": {"name": TASK, "task_id": TASK}})
+        obs, replies = ep.env.reset(SEED), []
+        for _ in range(steps):
+            payload = _observation(ep, obs)
+            if not episode:
+                del payload[EPISODE_KEY]
+            try:
+                action = (await conn.act(payload))["actions"]
+            except RuntimeError as exc:
+                replies.append(str(exc))
+                continue
+            replies.append(action)
+            obs = ep.env.step(action)
+        if end:
+            await conn.end_episode({"metrics": {"success": False, "stages": {"a": True, "b": False}}, "steps": steps})
+        await conn.close()
+        return replies
+
+    return anyio.run(go)
+
+
+def _wait(server: HarnessModelServer, timeout: float = 30) -> EpisodeResult:
+    t0 = time.monotonic()
+    while not server.results and time.monotonic() - t0 < timeout:
+        time.sleep(0.05)
+    (result,) = server.results
+    return result
+
+
+def test_once_the_harness_has_finished_every_observation_gets_a_hold_action() -> None:
+    server, ep = HarnessModelServer(ServerOptions(failures=False)), make_tabletop(TASK, render=True, image_size=64)
+    try:
+        with serve_background(server) as handle:
+            replies = _drive(handle.url, ep, 3, episode=False)  # the oracle cannot mirror an unnamed episode
+            result = _wait(server)
+        q0 = np.r_[ep.env.reset(SEED).q, ep.env.observe().u]
+    finally:
+        ep.close()
+    assert all(isinstance(r, np.ndarray) for r in replies)
+    np.testing.assert_allclose(replies[0], q0)  # the arm is held where it is
+    assert result.status is ExitStatus.ERROR and "harnesswam/episode" in result.reason and result.steps == 0
+    assert result.stages == {"a": True, "b": False}  # the benchmark's verdict, from its episode_end
+
+
+def test_a_harness_slower_than_the_action_timeout_is_an_error_reply_and_an_error_result() -> None:
+    server = HarnessModelServer(ServerOptions(failures=False, act_timeout=0.001))
+    ep = make_tabletop(TASK, render=True, image_size=64)
+    try:
+        with serve_background(server) as handle:
+            t0 = time.monotonic()
+            replies = _drive(handle.url, ep, 2)
+            result = _wait(server)
+    finally:
+        ep.close()
+    assert "no action within 0.001 s" in replies[0] and "the episode is over" in replies[1]
+    assert result.status is ExitStatus.ERROR and "no action within" in result.reason
+    assert time.monotonic() - t0 < 30
+
+
+def test_a_served_wam_inside_the_served_harness_acts_as_the_mirrored_executor(tmp_path: Path) -> None:
+    from harnesswam.commands.serve_wam import scripted_server
+    from harnesswam.wam.websocket import RemoteWAM
+
+    def story(options: ServerOptions, name: str) -> tuple[EpisodeResult, list]:
+        server = HarnessModelServer(options)
+        config = {"output_dir": str(tmp_path / name), "server": {"timeout": 60},
+                  "benchmarks": [{"benchmark": BENCH, "name": "tabletop", "episodes_per_task": 1, "tasks": [TASK],
+                                  "max_steps": 60, "params": {"seed": SEED, "image_size": 128}}]}  # fmt: skip
+        vla_eval.evaluate(server, config, docker=False)
+        (result,) = server.results
+        records = _records(result.trace)
+        return result, _decisions(records, 60) + [r["p"] for r in records if r["kind"] == "progress"]
+
+    inner = scripted_server(TASK, 0).start()  # the served scripted executor (oracle): it mirrors announced episodes
+    try:
+        remote = RemoteWAM(inner.url, "openpi", "harnesswam", timeout=30)
+        served, served_story = story(ServerOptions(wam=remote, failures=False, out=tmp_path / "ws"), "ws")
+    finally:
+        inner.close()
+    mirrored, mirrored_story = story(ServerOptions(failures=False, out=tmp_path / "mirror"), "mirror")
+    assert served.steps == mirrored.steps == 60 and served.status is ExitStatus.BUDGET
+    assert len(served_story) > 3 and served_story == mirrored_story
