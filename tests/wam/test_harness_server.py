@@ -76,7 +76,7 @@ def test_vla_evals_orchestrator_runs_the_tabletop_benchmark_against_harnesswam(t
     local = run_one(EpisodeSpec(TASK, SEED), options)
     assert local.status is ExitStatus.SUCCESS and local.steps >= result.steps
     served = _records(result.trace)
-    assert not any(r["kind"] == "keyframe" and "sim_state" in json.dumps(r) for r in served)
+    assert SIM_STATE_KEY not in Path(result.trace).read_text()  # what the Task Manager was given holds no sim state
     story = _decisions(served, result.steps - 1)
     assert len(story) > 10 and sum(kind == "node_end" for kind, *_ in story) >= 3
     assert story == _decisions(_records(local.trace), result.steps - 1)

@@ -54,6 +54,7 @@ STOP_TIMEOUT_S = 30.0  # seconds a stopped harness thread may take to unwind bef
 # drive_to's stopping rule, as envs/tabletop/core.py's: joints and gripper close to the target, the arm at rest
 DRIVE_TOL_Q, DRIVE_TOL_U, DRIVE_TOL_QVEL, CONTROL_DT = 0.01, 0.03, 0.05, 0.05
 METHOD = "harnesswam"
+ENDED = "the benchmark ended the episode"
 
 
 class BenchmarkEnded(EpisodeEnd):
@@ -228,9 +229,10 @@ class Session:
             self._ended = reason
         self._obs.put(_END)
 
-    def finish(self, metrics: Mapping[str, Any] | None) -> EpisodeResult:
-        """Stop the harness thread (bounded) and build, record and return the one result of the episode."""
-        self.stop("the benchmark ended the episode" if metrics is not None else "the benchmark disconnected")
+    def finish(self, metrics: Mapping[str, Any] | None, why: str = "") -> EpisodeResult:
+        """Stop the harness thread (bounded) and build, record and return the one result of the episode; `metrics`
+        is None when the benchmark gave no episode_end (`why`: what happened instead)."""
+        self.stop(ENDED if metrics is not None else why or "the benchmark disconnected")
         if self._thread is not None:
             self._thread.join(STOP_TIMEOUT_S)
         harness = self._built[0] if self._built is not None else None
@@ -253,7 +255,7 @@ class Session:
         item = self._obs.get() if self._ended is None else _END
         if item is _END:
             step = self.sent  # the benchmark applied every action handed to it
-            if self._ended == "the benchmark ended the episode":
+            if self._ended == ENDED:
                 raise BenchmarkEnded(f"the benchmark ended the episode at step {step}, before the harness finished")
             raise BenchmarkGone(f"{self._ended} at step {step}")
         return item
@@ -403,7 +405,7 @@ class HarnessModelServer(_base.ModelServer):
         anyio = require("anyio", "vla-eval")
         old = self._sessions.pop(ctx.session_id, None)
         if old is not None:  # an episode_start without an episode_end: that episode is over
-            await anyio.to_thread.run_sync(old.finish, None)
+            await anyio.to_thread.run_sync(old.finish, None, "the benchmark started another episode")
         task = config.get("task") if isinstance(config.get("task"), Mapping) else {}
         self._count += 1
         self._sessions[ctx.session_id] = Session(self, task, self._count)
