@@ -141,6 +141,16 @@ WAM_COMMANDS = {
         (["--wam-keys", "harnesswam"], "--wam-keys is for --wam ws://HOST:PORT"),
         (["--wam-protocol", "lingbot-va", "--wam-timeout", "5"], "--wam-protocol, --wam-timeout are for --wam ws://"),
         (["--wam", "ws://127.0.0.1:{closed}"], "cannot reach the WAM server at ws://127.0.0.1:{closed} after 5"),
+        (
+            ["--wam", "ws://127.0.0.1:8000", "--wam-protocol", "vla-eval", "--wam-keys", "openpi-libero"],
+            "--wam: the vla-eval protocol takes no 'openpi-libero'; choose one of vla-eval, harnesswam",
+        ),
+        (["--wam", "ws://127.0.0.1:8000", "--wam-keys", "vla-eval"], "the openpi protocol takes no 'vla-eval'"),
+        (["--wam-protocol", "vla-eval"], "--wam-protocol is for --wam ws://HOST:PORT"),
+        (
+            ["--wam", "ws://127.0.0.1:{closed}", "--wam-protocol", "vla-eval"],
+            "cannot reach the vla-eval server at ws://127.0.0.1:{closed} after 5",
+        ),
     ],
 )
 def test_bad_wam_options_are_one_line_before_any_work(
@@ -189,6 +199,7 @@ def test_the_wam_option_defaults_are_the_clients() -> None:
     remote = wam_option("ws://127.0.0.1:8000", "lingbot-va", check=False)
     assert remote == RemoteWAM("ws://127.0.0.1:8000", "lingbot-va", "lingbot-libero", 30.0)
     assert wam_option("wss://gpu:9", check=False).keys == "openpi-libero"
+    assert wam_option("ws://127.0.0.1:8000", "vla-eval", check=False).keys == "vla-eval"
 
 
 @pytest.mark.slow

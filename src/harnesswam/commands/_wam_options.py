@@ -1,5 +1,6 @@
 """The WAM options `run` and `eval` share: `--wam scripted|ws://HOST:PORT`, `--wam-protocol`, `--wam-keys`,
-`--wam-timeout` (docs/wam.md, "A remote WAM in run and eval").
+`--wam-timeout` (docs/wam.md, "A remote WAM in run and eval"); `--wam-protocol vla-eval` speaks vla-eval's
+model-server protocol (`wam.vla_eval.VlaEvalWAM`).
 
 Use the `Annotated` aliases as parameter types and resolve them with `wam_option`, before any work:
 
@@ -26,14 +27,19 @@ WAMOption = Annotated[
     ),
 ]
 WAMProtocol = Annotated[
-    str, typer.Option("--wam-protocol", help="The server's protocol with --wam ws://...: openpi or lingbot-va.")
+    str,
+    typer.Option(
+        "--wam-protocol",
+        help="The server's protocol with --wam ws://...: openpi, lingbot-va or vla-eval (any vla-eval model server).",
+    ),
 ]
 WAMKeys = Annotated[
     str | None,
     typer.Option(
         "--wam-keys",
         help="The server's observation and action keys: openpi-libero, lingbot-libero or harnesswam (harnesswam "
-        "serve-wam); default: openpi-libero for openpi, lingbot-libero for lingbot-va.",
+        "serve-wam) for openpi and lingbot-va; vla-eval or harnesswam (harnesswam serve-wam --protocol vla-eval) for "
+        "vla-eval; default: openpi-libero for openpi, lingbot-libero for lingbot-va, vla-eval for vla-eval.",
     ),
 ]
 WAMTimeout = Annotated[

@@ -5,9 +5,13 @@ the scripted executor served that way with a mirror world (`scripted_model_serve
 vla-eval's own server code does the wire (hello with our specs, episode_start / observation / episode_end, error
 replies that keep the connection open, ``GET /health`` and ``/config``). Per connection, the WAM is reset with the
 observation's ``task_description`` on the first observation after each ``episode_start`` and whenever that prompt
-changes. With `chunk_size` set (the default: the WAM's ``action_horizon``), each observation gets one action
-``(D,)`` from the buffered chunk, as every vla-eval benchmark expects; with ``chunk_size=None`` the whole chunk
-``(H, D)``. One WAM serves every connection, one `predict` at a time (vla-eval's lock): its state is not per client.
+changes; episodes started and ended with no observation between them (a recovery's extra reset, from `VlaEvalWAM`)
+are replayed there as resets first, with their task's ``prompt``, as the WAM in process would have seen them. With
+`chunk_size` set (the default: the WAM's ``action_horizon``), each observation gets one action ``(D,)`` from the
+buffered chunk, as every vla-eval benchmark expects; with ``chunk_size=None``, or for an episode whose
+``episode_start`` task asks ``"harnesswam/chunks": "whole"`` (our `VlaEvalWAM` from `harnesswam run`), the whole
+chunk ``(H, D)``. One WAM serves every connection, one `predict` at a time (vla-eval's lock): its state is not per
+client.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ import numpy as np
 from harnesswam._optional import require
 from harnesswam.errors import UserError, WAMProtocolError
 from harnesswam.wam.base import WAM
-from harnesswam.wam.vla_eval import EPISODE_KEY, VlaEvalMapping
+from harnesswam.wam.vla_eval import CHUNKS_KEY, EPISODE_KEY, VlaEvalMapping
 
 _predict = require("vla_eval.model_servers.predict", "vla-eval")
 _specs = require("vla_eval.specs", "vla-eval")
@@ -56,6 +60,7 @@ class WAMModelServer(_predict.PredictModelServer):
         self._before, self._params = before_infer, dict(observation_params or {})
         self._low, self._high = action_low, action_high
         self._prompts: dict[str, str | None] = {}  # per session: the prompt the WAM was last reset with
+        self._starts: dict[str, list[str | None]] = {}  # per session: prompts of episodes started since an observation
         self._lock = threading.Lock()  # the WAM's state is shared by every session
 
     def restart(self) -> None:
@@ -63,8 +68,14 @@ class WAMModelServer(_predict.PredictModelServer):
         self._prompts.clear()
 
     async def on_episode_start(self, config: dict[str, Any], ctx: Any) -> None:
+        task = config.get("task") if isinstance(config, dict) else None
+        task = task if isinstance(task, dict) else {}
+        if task.get(CHUNKS_KEY) == "whole":
+            self._session_chunk_sizes[ctx.session_id] = None  # vla-eval's per-session chunk size: no buffering
         await super().on_episode_start(config, ctx)
         self._prompts[ctx.session_id] = None  # reset at the next observation
+        prompt = task.get("prompt")
+        self._starts.setdefault(ctx.session_id, []).append(prompt if isinstance(prompt, str) else None)
 
     async def on_episode_end(self, result: dict[str, Any], ctx: Any) -> None:
         await super().on_episode_end(result, ctx)
@@ -78,6 +89,8 @@ class WAMModelServer(_predict.PredictModelServer):
         with self._lock:
             if self._before is not None:
                 self._before(obs)
+            for earlier in self._starts.pop(ctx.session_id, [])[:-1]:  # episodes that saw no observation
+                self.wam.reset(earlier if earlier is not None else prompt)
             if self._prompts.get(ctx.session_id) != prompt:
                 self.wam.reset(prompt)
                 self._prompts[ctx.session_id] = prompt

@@ -16,7 +16,17 @@ or image-decoded, and no message over `max_message_bytes` is decoded.
 Every reply is validated (`KeyMapping.chunk`: shape, finite, limits) before an action is returned. Connection:
 `connect_retries` attempts at start with doubling backoff; a reply must arrive within `timeout` seconds; a
 connection lost mid-episode is re-opened once (hello again, then the episode is re-started with the prompt: the
-server's per-episode state is gone), then `WAMConnectionError`.
+server's per-episode state is gone), then `WAMConnectionError`. With `connect` False the connection opens at the
+first message (the first reset), so a server that is not up fails that call.
+
+For the served scripted executor only (`harnesswam serve-wam --protocol vla-eval`, an oracle): a client given
+`sim_state` sends ``"harnesswam/sim_state"`` with every observation, and a client given `episode` (``{task, seed}``)
+sends ``"harnesswam/episode"`` ``{task, seed, run}`` with every observation (``run``: this client's id, so the
+server's mirror tells one episode from the next) and names the episode in each ``episode_start`` task (``task_id``,
+``seed``). With `whole_chunks` each ``episode_start`` task asks for whole chunks (``"harnesswam/chunks": "whole"``):
+our model server then answers each observation with the whole ``(H, D)`` chunk instead of one action of a buffered
+chunk, which is what an in-process WAM gives the loop (a chunk cut short by an event is inferred afresh); a vla-eval
+server of another kind ignores the key.
 """
 
 from __future__ import annotations
@@ -24,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import io
 import time
+import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -43,6 +54,7 @@ MESSAGE_TYPES = ("hello", "observation", "action", "episode_start", "episode_end
 IMAGE_FORMATS = ("raw", "png", "jpeg")  # how HxWxC uint8 images go out (raw: plain arrays)
 ALLOWED_KINDS = "biuf"  # the dtype kinds vla-eval accepts: bool, int, uint, float
 EPISODE_KEY = "harnesswam/episode"  # {task, seed, run}: the episode a mirror state belongs to (our benchmark's)
+CHUNKS_KEY = "harnesswam/chunks"  # episode_start task key: "whole" asks our model server for whole (H, D) chunks
 
 
 # ----- wire format -------------------------------------------------------------------------------------------------
@@ -214,8 +226,8 @@ def reply_chunk(mapping: KeyMapping, reply: Any, info: dict[str, Any], metadata:
 class VlaEvalWAM:
     """A WAM served by any vla-eval model server at `url` (see the module docstring). `mapping` is a
     `VlaEvalMapping` (the default: vla-eval's conventional keys) or our `KeyMapping` (flat keys, ``(H, D)``
-    layout); `task` is extra task info sent in each ``episode_start``; `sim_state` (a callable) adds
-    ``"harnesswam/sim_state"`` to each observation, for our served scripted executor."""
+    layout); `task` is extra task info sent in each ``episode_start``; `sim_state`, `episode`, `whole_chunks` and
+    `connect` as in the module docstring."""
 
     def __init__(
         self,
@@ -229,6 +241,9 @@ class VlaEvalWAM:
         max_message_bytes: int = MAX_MESSAGE_BYTES,
         task: Mapping[str, Any] | None = None,
         sim_state: Callable[[], dict[str, Any]] | None = None,
+        episode: Mapping[str, Any] | None = None,
+        whole_chunks: bool = False,
+        connect: bool = True,
     ) -> None:
         if not url.startswith(("ws://", "wss://")):
             raise UserError(f"a vla-eval server url starts with ws:// or wss://, got {url!r}")
@@ -248,12 +263,19 @@ class VlaEvalWAM:
         self.url, self.timeout, self.image_format = url, float(timeout), image_format
         self._retries, self._backoff, self._reconnects_left = connect_retries, backoff, reconnects
         self._max_bytes, self._task, self._sim_state = max_message_bytes, dict(task or {}), sim_state
+        self._episode = None if episode is None else {**episode, "run": uuid.uuid4().hex}
+        if self._episode is not None:
+            self._task |= {"task_id": self._episode.get("task"), "seed": self._episode.get("seed")}
+        if whole_chunks:
+            self._task[CHUNKS_KEY] = "whole"
+        self._opened = False  # a connection was opened once (after that a lost one counts against `reconnects`)
         self._ws: Any = None
         self._seq = 0
         self._server_info: dict[str, Any] = {}
         self._prompt: str | None = None
         self._episode_open, self._steps, self._t0 = False, 0, 0.0
-        self._connect()
+        if connect:
+            self._connect()
 
     # ----- protocol ------------------------------------------------------------------------------------------------
     @property
@@ -278,6 +300,8 @@ class VlaEvalWAM:
         payload = self.mapping.request(obs, self._prompt)
         if self._sim_state is not None:
             payload[SIM_STATE_KEY] = self._sim_state()
+        if self._episode is not None:
+            payload[EPISODE_KEY] = self._episode
         t0 = time.perf_counter()
         reply = self._call(payload)
         self._steps += 1
@@ -341,7 +365,7 @@ class VlaEvalWAM:
             if kind != "hello":
                 self._drop()
                 raise WAMProtocolError(f"the vla-eval server at {self.url} answered hello with {kind!r}")
-            self._server_info = payload
+            self._server_info, self._opened = payload, True
             return
         raise WAMConnectionError(
             f"cannot reach the vla-eval server at {self.url} after {self._retries} attempts: {type(last).__name__}: "
@@ -387,6 +411,8 @@ class VlaEvalWAM:
 
     def _exchange(self, kind: str, payload: dict[str, Any], reply: bool) -> tuple[int, dict[str, Any]]:
         exceptions = require("websockets.exceptions", "wam")
+        if not self._opened:  # `connect=False`: the first message opens the connection
+            self._connect()
         while True:
             seq = self._next_seq()
             data = pack_message(kind, payload, seq, self.image_format)

@@ -43,6 +43,7 @@ from harnesswam.wam import codec
 from harnesswam.wam.mapping import KeyMapping
 
 DIALECTS = ("openpi", "lingbot-va")
+PROTOCOLS = (*DIALECTS, "vla-eval")  # what a RemoteWAM speaks: this module's dialects, or vla-eval (wam/vla_eval.py)
 SIM_STATE_KEY = "harnesswam/sim_state"  # request key of the simulator state sent when `sim_state` is given
 EPISODE_KEY = "harnesswam/episode"  # request key of the episode announcement sent when `episode` is given
 DEFAULT_TIMEOUT = 30.0  # seconds a reply may take (a pi0.5 call on a GPU is ~0.1 s; LingBot-VA's ~1 s)
@@ -50,8 +51,10 @@ MESSAGE_TOO_BIG = 1009  # the close code websockets sends when a message is over
 KEYFRAMES_PER_FRAME = 4  # LingBot-VA's VAE compresses 4 frames into one latent: a key frame every S // 4 steps
 KEY_PRESETS = {"openpi-libero": KeyMapping.openpi_libero, "lingbot-libero": KeyMapping.lingbot_libero,
                "harnesswam": KeyMapping.harnesswam}  # fmt: skip
-DEFAULT_KEYS = {"openpi": "openpi-libero", "lingbot-va": "lingbot-libero"}  # the preset that fits each dialect
+DEFAULT_KEYS = {"openpi": "openpi-libero", "lingbot-va": "lingbot-libero", "vla-eval": "vla-eval"}  # per protocol
 ORACLE_KEYS = "harnesswam"  # the preset of `harnesswam serve-wam`: the one that sends sim state and the episode
+# the presets each protocol takes (vla-eval: `VlaEvalMapping`, with the oracle's sim state and episode for harnesswam)
+PROTOCOL_KEYS = {"openpi": tuple(KEY_PRESETS), "lingbot-va": tuple(KEY_PRESETS), "vla-eval": ("vla-eval", ORACLE_KEYS)}
 
 
 def check_url(url: str) -> str:
@@ -78,18 +81,21 @@ class RemoteWAM:
     evaluation's manifest records every field."""
 
     url: str  # ws://HOST:PORT (check_url)
-    protocol: str = "openpi"  # one of DIALECTS
-    keys: str | None = None  # one of KEY_PRESETS (None: DEFAULT_KEYS[protocol], resolved here)
+    protocol: str = "openpi"  # one of PROTOCOLS
+    keys: str | None = None  # one of PROTOCOL_KEYS[protocol] (None: DEFAULT_KEYS[protocol], resolved here)
     timeout: float = DEFAULT_TIMEOUT  # seconds a reply may take
 
     def __post_init__(self) -> None:
         check_url(self.url)
-        if self.protocol not in DIALECTS:
-            raise UserError(f"unknown WAM protocol {self.protocol!r}; choose one of {', '.join(DIALECTS)}")
+        if self.protocol not in PROTOCOLS:
+            raise UserError(f"unknown WAM protocol {self.protocol!r}; choose one of {', '.join(PROTOCOLS)}")
         if self.keys is None:
             object.__setattr__(self, "keys", DEFAULT_KEYS[self.protocol])
-        if self.keys not in KEY_PRESETS:
-            raise UserError(f"unknown WAM key preset {self.keys!r}; choose one of {', '.join(KEY_PRESETS)}")
+        fits = PROTOCOL_KEYS[self.protocol]
+        if self.keys not in fits:
+            known = {*KEY_PRESETS, *PROTOCOL_KEYS["vla-eval"]}
+            what = "unknown WAM key preset" if self.keys not in known else f"the {self.protocol} protocol takes no"
+            raise UserError(f"{what} {self.keys!r}; choose one of {', '.join(fits)}")
         if not (isinstance(self.timeout, int | float) and math.isfinite(self.timeout) and self.timeout > 0):
             raise UserError(f"the WAM timeout must be a positive number of seconds, got {self.timeout!r}")
 
@@ -99,8 +105,15 @@ class RemoteWAM:
         return self.keys == ORACLE_KEYS
 
     def client(self, sim_state: Callable[[], Any] | None = None, episode: Mapping[str, Any] | None = None,
-               connect: bool = True, connect_retries: int = 5) -> WebsocketWAM:  # fmt: skip
-        """A `WebsocketWAM` with these settings (one per episode); `sim_state` and `episode` as in its docs."""
+               connect: bool = True, connect_retries: int = 5) -> Any:  # fmt: skip
+        """A `WebsocketWAM` with these settings (one per episode), or for vla-eval a `wam.vla_eval.VlaEvalWAM` with
+        vla-eval's conventional keys (`VlaEvalMapping`), asking for whole chunks; `sim_state` and `episode` as in
+        their docs (the ``harnesswam`` keys: the served scripted executor's, the same keys plus both)."""
+        if self.protocol == "vla-eval":
+            from harnesswam.wam.vla_eval import VlaEvalMapping, VlaEvalWAM
+
+            return VlaEvalWAM(self.url, VlaEvalMapping(), timeout=self.timeout, connect_retries=connect_retries,
+                              sim_state=sim_state, episode=episode, whole_chunks=True, connect=connect)  # fmt: skip
         mapping = KEY_PRESETS[self.keys]()
         return WebsocketWAM(self.url, self.protocol, mapping, timeout=self.timeout, connect_retries=connect_retries,
                             sim_state=sim_state, episode=episode, connect=connect)  # fmt: skip
