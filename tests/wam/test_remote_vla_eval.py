@@ -12,7 +12,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
@@ -22,13 +22,15 @@ from harnesswam.cli import main
 from harnesswam.envs.tabletop.env import make_tabletop
 from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
 from harnesswam.eval.episodes import EpisodeOptions, EpisodeSpec, run_one
-from harnesswam.integrations.vla_eval_server import scripted_model_server
+from harnesswam.eval.store import ResultsLog
+from harnesswam.integrations.vla_eval_server import WAMModelServer, scripted_model_server
 from harnesswam.runtime.trace import read_trace
-from harnesswam.types import EpisodeResult, ExitStatus
+from harnesswam.types import ActionChunk, EpisodeResult, ExitStatus, Observation
 from harnesswam.wam.vla_eval import VlaEvalWAM
 from harnesswam.wam.websocket import RemoteWAM
 
-TASK, SEED = "tabletop/sequence-refill-v0", 10000
+TASK, SEEDS = "tabletop/sequence-refill-v0", (10000, 10001)
+SEED = SEEDS[0]
 OTHER = "tabletop/transfer-bin-v0"  # the served default episode: a client that did not announce its own would fail
 PICK, PICK_SEED = "pick up the red cylinder", 3
 REMOTE = ["--wam-protocol", "vla-eval", "--wam-keys", "harnesswam"]
@@ -66,9 +68,50 @@ def test_a_harnesswam_keyed_client_announces_its_episode_and_gets_the_in_process
         here.close()
 
 
+class CountingWAM:
+    """Deterministic: action k of call n since the last reset is ``[q, u] + n + k / 100``; records its resets."""
+
+    metadata: ClassVar[dict[str, Any]] = {"name": "counting", "action_horizon": 4}
+
+    def __init__(self) -> None:
+        self.resets: list[str] = []
+        self.calls = 0
+
+    def reset(self, prompt: str) -> None:
+        self.resets.append(prompt)
+        self.calls = 0
+
+    def infer(self, obs: Observation) -> ActionChunk:
+        self.calls += 1
+        return ActionChunk(actions=np.r_[obs.q, obs.u] + self.calls + np.arange(4)[:, None] / 100)
+
+
+def _observation() -> Observation:
+    image = np.zeros((8, 8, 3), np.uint8)
+    return Observation(agent_rgb=image, wrist_rgb=image, q=np.linspace(0, 0.6, 7), u=0.5, step=0)
+
+
+@pytest.mark.parametrize(("prompts", "horizon"), [(["a", "a"], 4), (["a", "b"], 4), (["a"], 1)])
+def test_our_model_server_replays_resets_with_no_observation_between_and_gives_whole_chunks_when_asked(
+    prompts: list[str], horizon: int
+) -> None:
+    wam, obs = CountingWAM(), _observation()
+    whole = horizon > 1  # without the ask: one action of the buffered chunk per observation, as benchmarks expect
+    with serve_background(WAMModelServer(wam)) as handle, VlaEvalWAM(handle.url, whole_chunks=whole) as client:
+        for prompt in prompts:  # e.g. a recovery resets the WAM, then its retry resets it again
+            client.reset(prompt)
+        chunks = [client.infer(obs), client.infer(obs)]
+    assert wam.resets == prompts, "each episode started is one reset of the WAM, as in process"
+    assert [c.horizon for c in chunks] == [horizon, horizon]
+    first, second = (np.r_[obs.q, obs.u] + n + np.arange(4)[:, None] / 100 for n in (1, 2))
+    np.testing.assert_array_equal(chunks[0].actions, first[:horizon])
+    np.testing.assert_array_equal(chunks[1].actions, (second if whole else first[1:])[:horizon])
+
+
 @pytest.fixture(scope="module")
-def in_process() -> tuple:
-    return _same(run_one(EpisodeSpec(TASK, SEED), EpisodeOptions(keyframe_size=0)))
+def in_process() -> dict[int, tuple]:
+    options = EpisodeOptions(keyframe_size=0)
+    return {seed: _same(run_one(EpisodeSpec(TASK, seed), options)) for seed in SEEDS}
 
 
 @pytest.mark.slow
@@ -78,7 +121,20 @@ def test_run_against_serve_wam_over_vla_eval_gives_the_in_process_result(tmp_pat
     lines = capsys.readouterr().out.splitlines()
     trace = Path(lines[1].removeprefix("trace: "))
     records = [json.loads(line) for line in trace.read_text().splitlines()]
-    assert _same(EpisodeResult.from_json(records[-1]["result"])) == in_process
+    assert _same(EpisodeResult.from_json(records[-1]["result"])) == in_process[SEED]
+
+
+@pytest.mark.slow
+def test_eval_of_two_episodes_at_once_against_one_server_over_vla_eval_gives_the_in_process_results(
+    tmp_path: Path, server, in_process
+) -> None:
+    out = tmp_path / "eval"
+    args = ["eval", "--out", str(out), "--tasks", TASK, "--rollouts", "2", "--methods", "harnesswam"]
+    assert main([*args, "--executor", "process", "--workers", "2", "--wam", server.url, *REMOTE]) == 0
+    assert {r.seed: _same(r) for r in ResultsLog(out / "results.jsonl").read()} == in_process
+    manifest = json.loads((out / "evaluation.json").read_text())
+    assert manifest["config"]["episode"]["wam"] == {"url": server.url, "protocol": "vla-eval", "keys": "harnesswam",
+                                                    "timeout": 30.0}  # fmt: skip
 
 
 class KillAt:

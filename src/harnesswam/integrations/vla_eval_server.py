@@ -17,6 +17,7 @@ client.
 from __future__ import annotations
 
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -32,6 +33,7 @@ _specs = require("vla_eval.specs", "vla-eval")
 
 JOINT_SPEC = "absolute_joint_positions"  # our action format: 7 joint targets (rad), then the gripper opening
 STATE_SPEC = "joint_positions7_gripper1"  # our state format: [q (7 joints), u]
+MAX_EPISODES = 32  # announced mirror episodes a served scripted executor keeps (as `serve-wam`'s openpi server)
 
 
 class WAMModelServer(_predict.PredictModelServer):
@@ -137,10 +139,12 @@ def scripted_model_server(
 
     Each observation's ``"harnesswam/sim_state"`` overwrites the mirror before the executor reads it. When an
     observation also names its episode (``"harnesswam/episode"``: ``{task, seed, run}``, which our tabletop benchmark
-    sends with the state, with its own episode counter), a new mirror and executor of that episode replace the current
-    ones first, as in process each episode has its own executor; one server then serves a whole evaluation. Without
-    it the server serves the one episode it was started for, every skill of it (vla-eval episodes are skills when
-    `VlaEvalWAM` is the client)."""
+    sends with the state, with its own episode counter, and `VlaEvalWAM` given an episode with its client id), the
+    mirror and executor of that episode serve it, built at its first observation, as in process each episode has its
+    own executor; one server then serves a whole evaluation, several episodes at once (`harnesswam eval --workers N`)
+    included. The last `MAX_EPISODES` announced are kept (the least recently used is dropped). Without it the server
+    serves the one episode it was started for, every skill of it (vla-eval episodes are skills when `VlaEvalWAM` is
+    the client)."""
     from harnesswam.envs.tabletop.core import JOINT_HI, JOINT_LO, TabletopSim
     from harnesswam.envs.tabletop.env import TabletopPrivileged
     from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
@@ -152,17 +156,26 @@ def scripted_model_server(
         raise UserError(str(exc)) from None
 
     class Mirrored:
-        """The executor of the mirror episode, rebuilt when an observation names another episode."""
+        """The executor of the current mirror episode, one per announced episode (the current one is chosen by
+        each observation's announcement)."""
 
         def __init__(self) -> None:
             self.episode: dict[str, Any] = {}
+            self._held: OrderedDict[str, tuple[dict[str, Any], Any, Any]] = OrderedDict()  # key -> episode, sim, exe
             self.load({"task": task, "seed": seed})
 
         def load(self, episode: dict[str, Any]) -> None:
-            sim = TabletopSim(episode["task"], render=False)  # the mirror: nothing steps it, each request overwrites it
-            sim.reset(episode["seed"])
-            self.sim, self.episode = sim, dict(episode)
-            self.executor = ScriptedExecutor(TabletopPrivileged(sim), failures=config, seed=episode["seed"])
+            """Make `episode` the current one, building its mirror and executor at its first observation."""
+            key = repr(sorted(episode.items()))
+            if key not in self._held:
+                sim = TabletopSim(episode["task"], render=False)  # the mirror: nothing steps it, requests overwrite it
+                sim.reset(episode["seed"])
+                executor = ScriptedExecutor(TabletopPrivileged(sim), failures=config, seed=episode["seed"])
+                self._held[key] = (dict(episode), sim, executor)
+                while len(self._held) > MAX_EPISODES:
+                    self._held.popitem(last=False)
+            self._held.move_to_end(key)
+            self.episode, self.sim, self.executor = self._held[key]
 
         @property
         def metadata(self) -> dict[str, Any]:
@@ -184,8 +197,7 @@ def scripted_model_server(
             ):
                 raise UserError(f"{EPISODE_KEY!r} must be a map {{task: str, seed: int, ...}}, got {episode!r:.80}")
             if wam.episode != episode:
-                wam.load(episode)
-                server.restart()  # a new episode's executor starts from a reset
+                wam.load(episode)  # its first observation follows an episode_start: the executor is reset there
         state = observation.get(SIM_STATE_KEY)
         if not isinstance(state, dict):
             raise UserError(
