@@ -5,14 +5,19 @@ the scripted executor served that way with a mirror world (`scripted_model_serve
 vla-eval's own server code does the wire (hello with our specs, episode_start / observation / episode_end, error
 replies that keep the connection open, ``GET /health`` and ``/config``). Per connection, the WAM is reset with the
 observation's ``task_description`` on the first observation after each ``episode_start`` and whenever that prompt
-changes. With `chunk_size` set (the default: the WAM's ``action_horizon``), each observation gets one action
-``(D,)`` from the buffered chunk, as every vla-eval benchmark expects; with ``chunk_size=None`` the whole chunk
-``(H, D)``. One WAM serves every connection, one `predict` at a time (vla-eval's lock): its state is not per client.
+changes; episodes started and ended with no observation between them (a recovery's extra reset, from `VlaEvalWAM`)
+are replayed there as resets first, with their task's ``prompt``, as the WAM in process would have seen them. With
+`chunk_size` set (the default: the WAM's ``action_horizon``), each observation gets one action ``(D,)`` from the
+buffered chunk, as every vla-eval benchmark expects; with ``chunk_size=None``, or for an episode whose
+``episode_start`` task asks ``"harnesswam/chunks": "whole"`` (our `VlaEvalWAM` from `harnesswam run`), the whole
+chunk ``(H, D)``. One WAM serves every connection, one `predict` at a time (vla-eval's lock): its state is not per
+client.
 """
 
 from __future__ import annotations
 
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -21,13 +26,14 @@ import numpy as np
 from harnesswam._optional import require
 from harnesswam.errors import UserError, WAMProtocolError
 from harnesswam.wam.base import WAM
-from harnesswam.wam.vla_eval import EPISODE_KEY, VlaEvalMapping
+from harnesswam.wam.vla_eval import CHUNKS_KEY, EPISODE_KEY, VlaEvalMapping
 
 _predict = require("vla_eval.model_servers.predict", "vla-eval")
 _specs = require("vla_eval.specs", "vla-eval")
 
 JOINT_SPEC = "absolute_joint_positions"  # our action format: 7 joint targets (rad), then the gripper opening
 STATE_SPEC = "joint_positions7_gripper1"  # our state format: [q (7 joints), u]
+MAX_EPISODES = 32  # announced mirror episodes a served scripted executor keeps (as `serve-wam`'s openpi server)
 
 
 class WAMModelServer(_predict.PredictModelServer):
@@ -56,6 +62,7 @@ class WAMModelServer(_predict.PredictModelServer):
         self._before, self._params = before_infer, dict(observation_params or {})
         self._low, self._high = action_low, action_high
         self._prompts: dict[str, str | None] = {}  # per session: the prompt the WAM was last reset with
+        self._starts: dict[str, list[str | None]] = {}  # per session: prompts of episodes started since an observation
         self._lock = threading.Lock()  # the WAM's state is shared by every session
 
     def restart(self) -> None:
@@ -63,8 +70,14 @@ class WAMModelServer(_predict.PredictModelServer):
         self._prompts.clear()
 
     async def on_episode_start(self, config: dict[str, Any], ctx: Any) -> None:
+        task = config.get("task") if isinstance(config, dict) else None
+        task = task if isinstance(task, dict) else {}
+        if task.get(CHUNKS_KEY) == "whole":
+            self._session_chunk_sizes[ctx.session_id] = None  # vla-eval's per-session chunk size: no buffering
         await super().on_episode_start(config, ctx)
         self._prompts[ctx.session_id] = None  # reset at the next observation
+        prompt = task.get("prompt")
+        self._starts.setdefault(ctx.session_id, []).append(prompt if isinstance(prompt, str) else None)
 
     async def on_episode_end(self, result: dict[str, Any], ctx: Any) -> None:
         await super().on_episode_end(result, ctx)
@@ -78,6 +91,8 @@ class WAMModelServer(_predict.PredictModelServer):
         with self._lock:
             if self._before is not None:
                 self._before(obs)
+            for earlier in self._starts.pop(ctx.session_id, [])[:-1]:  # episodes that saw no observation
+                self.wam.reset(earlier if earlier is not None else prompt)
             if self._prompts.get(ctx.session_id) != prompt:
                 self.wam.reset(prompt)
                 self._prompts[ctx.session_id] = prompt
@@ -124,10 +139,12 @@ def scripted_model_server(
 
     Each observation's ``"harnesswam/sim_state"`` overwrites the mirror before the executor reads it. When an
     observation also names its episode (``"harnesswam/episode"``: ``{task, seed, run}``, which our tabletop benchmark
-    sends with the state, with its own episode counter), a new mirror and executor of that episode replace the current
-    ones first, as in process each episode has its own executor; one server then serves a whole evaluation. Without
-    it the server serves the one episode it was started for, every skill of it (vla-eval episodes are skills when
-    `VlaEvalWAM` is the client)."""
+    sends with the state, with its own episode counter, and `VlaEvalWAM` given an episode with its client id), the
+    mirror and executor of that episode serve it, built at its first observation, as in process each episode has its
+    own executor; one server then serves a whole evaluation, several episodes at once (`harnesswam eval --workers N`)
+    included. The last `MAX_EPISODES` announced are kept (the least recently used is dropped). Without it the server
+    serves the one episode it was started for, every skill of it (vla-eval episodes are skills when `VlaEvalWAM` is
+    the client)."""
     from harnesswam.envs.tabletop.core import JOINT_HI, JOINT_LO, TabletopSim
     from harnesswam.envs.tabletop.env import TabletopPrivileged
     from harnesswam.envs.tabletop.executor import FailureConfig, ScriptedExecutor
@@ -139,17 +156,26 @@ def scripted_model_server(
         raise UserError(str(exc)) from None
 
     class Mirrored:
-        """The executor of the mirror episode, rebuilt when an observation names another episode."""
+        """The executor of the current mirror episode, one per announced episode (the current one is chosen by
+        each observation's announcement)."""
 
         def __init__(self) -> None:
             self.episode: dict[str, Any] = {}
+            self._held: OrderedDict[str, tuple[dict[str, Any], Any, Any]] = OrderedDict()  # key -> episode, sim, exe
             self.load({"task": task, "seed": seed})
 
         def load(self, episode: dict[str, Any]) -> None:
-            sim = TabletopSim(episode["task"], render=False)  # the mirror: nothing steps it, each request overwrites it
-            sim.reset(episode["seed"])
-            self.sim, self.episode = sim, dict(episode)
-            self.executor = ScriptedExecutor(TabletopPrivileged(sim), failures=config, seed=episode["seed"])
+            """Make `episode` the current one, building its mirror and executor at its first observation."""
+            key = repr(sorted(episode.items()))
+            if key not in self._held:
+                sim = TabletopSim(episode["task"], render=False)  # the mirror: nothing steps it, requests overwrite it
+                sim.reset(episode["seed"])
+                executor = ScriptedExecutor(TabletopPrivileged(sim), failures=config, seed=episode["seed"])
+                self._held[key] = (dict(episode), sim, executor)
+                while len(self._held) > MAX_EPISODES:
+                    self._held.popitem(last=False)
+            self._held.move_to_end(key)
+            self.episode, self.sim, self.executor = self._held[key]
 
         @property
         def metadata(self) -> dict[str, Any]:
@@ -171,8 +197,7 @@ def scripted_model_server(
             ):
                 raise UserError(f"{EPISODE_KEY!r} must be a map {{task: str, seed: int, ...}}, got {episode!r:.80}")
             if wam.episode != episode:
-                wam.load(episode)
-                server.restart()  # a new episode's executor starts from a reset
+                wam.load(episode)  # its first observation follows an episode_start: the executor is reset there
         state = observation.get(SIM_STATE_KEY)
         if not isinstance(state, dict):
             raise UserError(
