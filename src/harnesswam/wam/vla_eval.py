@@ -47,7 +47,7 @@ from harnesswam.errors import UserError, WAMConnectionError, WAMProtocolError
 from harnesswam.types import ActionChunk, Observation
 from harnesswam.wam.codec import MAX_MESSAGE_BYTES
 from harnesswam.wam.mapping import KeyMapping, _describe, resize, state_vector
-from harnesswam.wam.websocket import SIM_STATE_KEY
+from harnesswam.wam.websocket import SIM_STATE_KEY, open_connection
 
 PROTOCOL_VERSION = 1  # vla-eval's wire protocol version
 MESSAGE_TYPES = ("hello", "observation", "action", "episode_start", "episode_end", "error")
@@ -344,33 +344,16 @@ class VlaEvalWAM:
 
     # ----- wire ----------------------------------------------------------------------------------------------------
     def _connect(self) -> None:
-        client = require("websockets.sync.client", "wam")
-        exceptions = require("websockets.exceptions", "wam")
-        delay, last = self._backoff, None
-        for attempt in range(self._retries):
-            try:
-                ws = client.connect(self.url, compression=None, max_size=self._max_bytes, open_timeout=self.timeout,
-                                    ping_interval=None, close_timeout=1.0)  # fmt: skip
-            except (OSError, TimeoutError, exceptions.InvalidHandshake) as exc:
-                last = exc
-                if attempt + 1 < self._retries:
-                    time.sleep(delay)
-                    delay *= 2
-                continue
-            self._ws = ws.__enter__()
-            seq = self._next_seq()
-            self._ws.send(pack_message("hello", {"harness_version": f"harnesswam-{__version__}",
-                                                 "protocol_version": PROTOCOL_VERSION}, seq))  # fmt: skip
-            kind, payload = self._receive(seq)
-            if kind != "hello":
-                self._drop()
-                raise WAMProtocolError(f"the vla-eval server at {self.url} answered hello with {kind!r}")
-            self._server_info, self._opened = payload, True
-            return
-        raise WAMConnectionError(
-            f"cannot reach the vla-eval server at {self.url} after {self._retries} attempts: {type(last).__name__}: "
-            f"{last}"
-        )
+        self._ws = open_connection(self.url, "vla-eval server", self._retries, self._backoff, self.timeout,
+                                   self._max_bytes)  # fmt: skip
+        seq = self._next_seq()
+        self._ws.send(pack_message("hello", {"harness_version": f"harnesswam-{__version__}",
+                                             "protocol_version": PROTOCOL_VERSION}, seq))  # fmt: skip
+        kind, payload = self._receive(seq)
+        if kind != "hello":
+            self._drop()
+            raise WAMProtocolError(f"the vla-eval server at {self.url} answered hello with {kind!r}")
+        self._server_info, self._opened = payload, True
 
     def _next_seq(self) -> int:
         self._seq += 1

@@ -75,6 +75,28 @@ def check_url(url: str) -> str:
     return url
 
 
+def open_connection(url: str, what: str, retries: int, backoff: float, timeout: float, max_bytes: int) -> Any:
+    """A managed websocket connection to `url` (websockets 17 warns about unmanaged ones; the caller's close exits
+    it), tried `retries` times with exponential `backoff`; then one WAMConnectionError naming the `what` and the
+    last failure."""
+    client = require("websockets.sync.client", "wam")
+    exceptions = require("websockets.exceptions", "wam")
+    delay, last = backoff, None
+    for attempt in range(retries):
+        try:
+            ws = client.connect(url, compression=None, max_size=max_bytes, open_timeout=timeout, ping_interval=None,
+                                close_timeout=1.0)  # fmt: skip
+        except (OSError, TimeoutError, exceptions.InvalidHandshake) as exc:
+            last = exc
+            if attempt + 1 < retries:
+                time.sleep(delay)
+                delay *= 2
+            continue
+        return ws.__enter__()
+    failure = f"{type(last).__name__}: {last}"
+    raise WAMConnectionError(f"cannot reach the {what} at {url} after {retries} attempts: {failure}")
+
+
 @dataclass(frozen=True)
 class RemoteWAM:
     """A WAM server each episode connects to (`--wam ws://...`): settings only, picklable, no secrets; an
@@ -241,29 +263,12 @@ class WebsocketWAM:
 
     # ----- wire ----------------------------------------------------------------------------------------------------
     def _connect(self) -> None:
-        client = require("websockets.sync.client", "wam")
-        exceptions = require("websockets.exceptions", "wam")
-        delay, last = self._backoff, None
-        for attempt in range(self._retries):
-            try:
-                ws = client.connect(self.url, compression=None, max_size=self._max_bytes, open_timeout=self.timeout,
-                                    ping_interval=None, close_timeout=1.0)  # fmt: skip
-            except (OSError, TimeoutError, exceptions.InvalidHandshake) as exc:
-                last = exc
-                if attempt + 1 < self._retries:
-                    time.sleep(delay)
-                    delay *= 2
-                continue
-            self._ws = ws.__enter__()  # a managed connection (websockets 17 warns about unmanaged ones); close exits
-            meta = self._receive()
-            if not isinstance(meta, dict):
-                self.close()
-                raise WAMProtocolError(f"the WAM server at {self.url} sent metadata that is not a map: {meta!r:.80}")
-            self._server_metadata, self._opened = meta, True
-            return
-        raise WAMConnectionError(
-            f"cannot reach the WAM server at {self.url} after {self._retries} attempts: {type(last).__name__}: {last}"
-        )
+        self._ws = open_connection(self.url, "WAM server", self._retries, self._backoff, self.timeout, self._max_bytes)
+        meta = self._receive()
+        if not isinstance(meta, dict):
+            self.close()
+            raise WAMProtocolError(f"the WAM server at {self.url} sent metadata that is not a map: {meta!r:.80}")
+        self._server_metadata, self._opened = meta, True
 
     def _receive(self) -> Any:
         try:
