@@ -25,12 +25,13 @@ _HELP = "HarnessWAM: make World Action Models complete long, partially observabl
 
 def build_app() -> typer.Typer:
     """The app with every area's commands registered."""
+    import harnesswam.commands.wam_train as wam_train
     from harnesswam.commands import diagnose_plans, evaluate, plans, progress, run, serve, serve_wam, sim, vlm
 
     app = typer.Typer(name="harnesswam", help=_HELP, invoke_without_command=True, add_completion=False)
     app.callback()(_root)
     app.command("version", help="Print the HarnessWAM version.")(_print_version)
-    for area in (plans, sim, progress, vlm, run, evaluate, diagnose_plans, serve_wam, serve):
+    for area in (plans, sim, progress, vlm, run, evaluate, diagnose_plans, serve_wam, serve, wam_train):
         area.register(app)
     return app
 
