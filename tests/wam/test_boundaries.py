@@ -1,5 +1,6 @@
-"""The arrows between packages go one way: `harnesswam.wam` (the protocol and env-independent backends) never
-imports an env; the env-specific executor lives under `harnesswam.envs`."""
+"""The arrows between packages go one way: `harnesswam.wam` (the protocol and env-independent backends, the learned
+WAM in `wam/learned` included) never imports an env; the env-specific executor lives under `harnesswam.envs`. The
+learned policy reads observations only: no module of it names the privileged handle or simulator state."""
 
 from __future__ import annotations
 
@@ -29,6 +30,25 @@ def _imports(path: Path) -> set[str]:
     return found
 
 
+def _module(path: Path) -> str:
+    parts = path.relative_to(WAM_DIR.parent).with_suffix("").parts
+    return "harnesswam." + ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+PRIVILEGED_NAMES = {"privileged", "symbolic_state", "physics", "world_state", "judge", "stage_status", "mujoco"}
+
+
+def test_the_learned_wam_names_no_simulator_state() -> None:
+    modules = sorted((WAM_DIR / "learned").rglob("*.py"))
+    assert len(modules) >= 5, modules
+    for path in modules:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        names = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+        names |= {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)} | _imports(path)
+        found = sorted(n for n in names if n.split(".")[-1] in PRIVILEGED_NAMES or n.startswith("mujoco"))
+        assert not found, (path.name, found)
+
+
 def test_no_module_under_wam_imports_an_env() -> None:
     modules = sorted(WAM_DIR.rglob("*.py"))
     assert modules, WAM_DIR
@@ -39,7 +59,8 @@ def test_no_module_under_wam_imports_an_env() -> None:
 
 
 def test_importing_every_wam_module_loads_no_env_in_a_fresh_interpreter() -> None:
-    names = [f"harnesswam.wam.{p.stem}" for p in sorted(WAM_DIR.glob("*.py")) if p.stem != "__init__"]
+    names = [_module(p) for p in sorted(WAM_DIR.rglob("*.py"))]
+    assert "harnesswam.wam.learned.policy" in names
     code = (
         "import importlib, sys\n"
         f"for name in {names!r}: importlib.import_module(name)\n"

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -178,7 +179,7 @@ def train_wam(
         val = _val_loss(net, tables["val"], text_table, config.batch_size)
         state["history"].append({"epoch": epoch + 1, "train_l1": running, "val_l1": val})
         if show_progress:
-            tqdm.write(f"epoch {epoch + 1}: train L1 {running:.4f}  val L1 {val:.4f}")
+            tqdm.write(f"epoch {epoch + 1}: train L1 {running:.4f}  val L1 {val:.4f}", sys.stderr)  # stdout: the JSON
         if val < state["best"]:
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
             state.update(best=val, best_epoch=epoch + 1, best_state=best_state)
