@@ -105,6 +105,9 @@ def eval_wam_cmd(
     tasks: str = typer.Option(..., "--tasks", help="Comma-separated task ids."),
     seeds: str = typer.Option(..., "--seeds", help="Seeds: comma-separated, ranges a-b allowed (e.g. 10000-10019)."),
     max_skill_steps: int = typer.Option(DEFAULT_SKILL_STEPS, "--max-skill-steps", help="Control steps per skill."),
+    max_task_steps: int | None = typer.Option(
+        None, "--max-task-steps", help="Task checkpoints: stop a whole-task run here (default: the task's budget)."
+    ),
     threads: int = typer.Option(2, "--threads", help="torch CPU threads."),
     as_json: bool = typer.Option(False, "--json", help="Print the full JSON report (default: a short table)."),
 ) -> None:
@@ -117,8 +120,13 @@ def eval_wam_cmd(
     for t in task_ids:
         get_task(t)  # an unknown id is a one-line error naming the known ones
     seed_list = parse_seeds(seeds)
-    if max_skill_steps < 1 or threads < 1:
-        raise UserError(f"--max-skill-steps and --threads must be at least 1, got {max_skill_steps} and {threads}")
+    for flag, value in (
+        ("--max-skill-steps", max_skill_steps),
+        ("--max-task-steps", max_task_steps),
+        ("--threads", threads),
+    ):
+        if value is not None and value < 1:
+            raise UserError(f"{flag} must be at least 1, got {value}")
     from harnesswam._optional import require
     from harnesswam.wam.learned.policy import LearnedWAM
 
@@ -127,7 +135,7 @@ def eval_wam_cmd(
     overlap = sorted(set(seed_list) & set(policy.checkpoint.training_seeds or ()))
     if overlap:
         raise UserError(f"--seeds {overlap[:5]} overlap the seeds of the demonstrations {ckpt} was trained on")
-    report = evaluate_wam(policy, task_ids, seed_list, max_skill_steps)
+    report = evaluate_wam(policy, task_ids, seed_list, max_skill_steps, max_task_steps)
     if as_json:
         print_json(report)
         return
@@ -136,8 +144,11 @@ def eval_wam_cmd(
         print(f"{name:10s} {row['rate']:.2f} [{lo:.2f}, {hi:.2f}]  n={row['n']}")
 
 
-def evaluate_wam(policy: Any, task_ids: list[str], seeds: list[int], max_skill_steps: int) -> dict[str, Any]:
-    """The report of `eval-wam` (module docstring): per-skill or whole-task rates and the per-episode records."""
+def evaluate_wam(
+    policy: Any, task_ids: list[str], seeds: list[int], max_skill_steps: int, max_task_steps: int | None = None
+) -> dict[str, Any]:
+    """The report of `eval-wam` (module docstring): per-skill or whole-task rates and the per-episode records
+    (``max_task_steps`` below a task's budget makes a whole-task run shorter than the paper's: smoke runs only)."""
     from harnesswam.eval.metrics import wilson
 
     episodes: list[dict[str, Any]] = []
@@ -153,7 +164,7 @@ def evaluate_wam(policy: Any, task_ids: list[str], seeds: list[int], max_skill_s
                     if rec["outcome"] != "skipped":
                         counts[rec["op"]].append(float(rec["outcome"] == "success"))
             else:
-                rec = _task_trial(policy, task, seed)
+                rec = _task_trial(policy, task, seed, max_task_steps)
                 episodes.append(rec)
                 counts["SR_task"].append(float(rec["success"]))
                 counts["SR_sub"].append(rec["subtask_fraction"])
@@ -161,7 +172,8 @@ def evaluate_wam(policy: Any, task_ids: list[str], seeds: list[int], max_skill_s
     for name, values in sorted(counts.items()):
         n, total = len(values), sum(values)
         rates[name] = {"rate": total / n, "interval": list(wilson(total, n)), "n": n}
-    return {"conditioning": policy.checkpoint.conditioning.value, "rates": rates, "episodes": episodes}
+    limits = {"max_skill_steps": max_skill_steps} if skill_mode else {"max_task_steps": max_task_steps}
+    return {"conditioning": policy.checkpoint.conditioning.value, **limits, "rates": rates, "episodes": episodes}
 
 
 def _effect_holds(node: dict[str, Any], sym: Any, presses_before: int) -> bool:
@@ -229,7 +241,7 @@ def _run_skill(policy: Any, episode: Any, node: dict[str, Any], max_steps: int) 
     return {"prompt": prompt, "outcome": "timeout", "steps": obs.step - start}
 
 
-def _task_trial(policy: Any, task: str, seed: int) -> dict[str, Any]:
+def _task_trial(policy: Any, task: str, seed: int, max_steps: int | None) -> dict[str, Any]:
     from harnesswam.envs.tabletop.env import make_tabletop
     from harnesswam.types import subtask_fraction
 
@@ -238,10 +250,11 @@ def _task_trial(policy: Any, task: str, seed: int) -> dict[str, Any]:
         env = episode.env
         obs = env.reset(seed)
         policy.reset(env.instruction)
-        while obs.step < env.step_budget and not all(episode.judge.stage_status()):
+        budget = env.step_budget if max_steps is None else min(max_steps, env.step_budget)
+        while obs.step < budget and not all(episode.judge.stage_status()):
             for action in policy.infer(obs).actions:
                 obs = env.step(action)
-                if obs.step >= env.step_budget:
+                if obs.step >= budget:
                     break
         stages = episode.judge.stage_status()
         return {

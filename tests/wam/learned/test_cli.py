@@ -55,6 +55,7 @@ def test_train_wam_prints_a_strict_json_summary(dataset, tmp_path, capsys) -> No
         (["--tasks", "tabletop/nope-v0", "--seeds", "10000"], "unknown task id 'tabletop/nope-v0'"),
         (["--tasks", TASK, "--seeds", "10-x"], "--seeds: '10-x'"),
         (["--tasks", TASK, "--seeds", "9-3"], "increasing range"),
+        (["--tasks", TASK, "--seeds", "10000", "--max-task-steps", "0"], "--max-task-steps must be at least 1"),
         (["--tasks", TASK, "--seeds", f"{FIRST_SEED + 1},10000"], f"[{FIRST_SEED + 1}] overlap the seeds"),
     ],
 )
@@ -77,7 +78,6 @@ def _rates_are_proportions(report, names) -> None:
         assert 0.0 <= lo <= row["rate"] <= hi <= 1.0 and row["n"] >= 1
 
 
-@pytest.mark.slow
 def test_eval_wam_measures_each_reference_skill_of_one_task_and_seed(skill_ckpt, capsys) -> None:
     args = ["eval-wam", "--ckpt", str(skill_ckpt.checkpoint), "--tasks", TASK, "--seeds", "10000"]
     assert main([*args, "--max-skill-steps", "3", "--json"]) == 0
@@ -89,15 +89,15 @@ def test_eval_wam_measures_each_reference_skill_of_one_task_and_seed(skill_ckpt,
     assert all(t["outcome"] in ("success", "timeout", "skipped") and t["steps"] <= 3 for t in trials)
 
 
-@pytest.mark.slow
 def test_eval_wam_runs_a_task_conditioned_policy_on_the_whole_task(dataset, tmp_path, capsys) -> None:
     from harnesswam.wam.learned.data import Conditioning
     from harnesswam.wam.learned.train import train_wam
 
     ckpt = train_wam(dataset, tmp_path / "t.pt", small_config(conditioning=Conditioning.TASK), show_progress=False)
     args = ["eval-wam", "--ckpt", str(ckpt.checkpoint), "--tasks", TASK, "--seeds", "10000", "--json"]
-    assert main(args) == 0
+    assert main([*args, "--max-task-steps", "30"]) == 0
     report = strict_json(capsys.readouterr().out)
     _rates_are_proportions(report, {"SR_task", "SR_sub"})
     (episode,) = report["episodes"]
-    assert episode["steps"] <= 1000 and len(episode["stages"]) >= 1
+    assert report["max_task_steps"] == 30 and 30 <= episode["steps"] < 30 + 5  # stops within the chunk it runs
+    assert len(episode["stages"]) >= 1 and episode["success"] is all(episode["stages"])

@@ -49,7 +49,8 @@ class Frames:
     image_size: int  # the dataset's own camera resolution (the simulator renders at it in eval-wam)
 
 
-def _resize(views: np.ndarray, size: int) -> torch.Tensor:
+def resize_views(views: np.ndarray, size: int) -> torch.Tensor:
+    """uint8 frames (N, H, W, 3) -> uint8 (N, size, size, 3) (area-resized; unchanged at that size)."""
     from harnesswam.progress.encoders import to_tensor
 
     x = torch.from_numpy(np.ascontiguousarray(views))
@@ -83,7 +84,7 @@ def load_frames(ds: object, episodes: Sequence[int], size: int, cache: Path | No
         ep = ds.load_episode(pos)
         native = int(ep.agent.shape[1])
         offsets[pos] = cursor
-        views.append(torch.stack([_resize(ep.agent, size), _resize(ep.wrist, size)], dim=1))
+        views.append(torch.stack([resize_views(ep.agent, size), resize_views(ep.wrist, size)], dim=1))
         states.append(torch.from_numpy(np.asarray(ep.state, np.float32)))
         actions.append(torch.from_numpy(np.asarray(ep.action, np.float32)))
         cursor += len(ep)

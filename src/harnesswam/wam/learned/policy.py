@@ -21,7 +21,7 @@ from harnesswam.errors import HarnessError, UserError
 from harnesswam.progress.text import MiniLMEmbedder, canonical_prompt
 from harnesswam.types import ActionChunk, Observation
 from harnesswam.wam.learned.checkpoint import LoadedWAM, load
-from harnesswam.wam.learned.data import _resize
+from harnesswam.wam.learned.data import resize_views
 from harnesswam.wam.learned.model import N_JOINTS
 
 torch = require("torch", "train")
@@ -84,7 +84,7 @@ class LearnedWAM:
             raise UserError(f"observation q must have shape ({N_JOINTS},), got {q.shape}")
         agent, wrist = obs.views()
         s = self._net.config.image_size
-        views = torch.stack([_resize(np.asarray(agent)[None], s)[0], _resize(np.asarray(wrist)[None], s)[0]])
+        views = torch.stack([resize_views(np.asarray(agent)[None], s)[0], resize_views(np.asarray(wrist)[None], s)[0]])
         state = torch.tensor([*q, float(obs.u)], dtype=torch.float32)
         self._context.append((views, state))
         items = [self._context[0]] * (self._context.maxlen - len(self._context)) + list(self._context)
