@@ -156,8 +156,7 @@ def evaluate_wam(
     skill_mode = policy.checkpoint.conditioning is Conditioning.SKILL
     for task in task_ids:
         for seed in seeds:
-            note = f"eval-wam: {task} seed {seed}"
-            print(note, file=sys.stderr)
+            print(f"eval-wam: {task} seed {seed}", file=sys.stderr)
             if skill_mode:
                 for rec in _skill_trials(policy, task, seed, max_skill_steps):
                     episodes.append(rec)
@@ -189,7 +188,10 @@ def _effect_holds(node: dict[str, Any], sym: Any, presses_before: int) -> bool:
             return sym.is_closed(args["target"])
         case "press":
             return sym.button_presses > presses_before
-    raise UserError(f"eval-wam: no success predicate for skill op {node['op']!r}")
+    raise ValueError(f"no success predicate for skill op {node['op']!r}")
+
+
+JUDGED_OPS = ("pick", "place", "open", "close", "press")  # the ops `_effect_holds` judges; others are skipped
 
 
 def _skill_trials(policy: Any, task: str, seed: int, max_steps: int) -> list[dict[str, Any]]:
@@ -213,8 +215,10 @@ def _skill_trials(policy: Any, task: str, seed: int, max_steps: int) -> list[dic
                         if done == k:
                             break
             rec = {"task": task, "seed": seed, "skill": k, "op": node["op"], "node": node["id"]}
-            if not prefix_ok or done != k:
-                records.append({**rec, "outcome": "skipped", "steps": 0})
+            if node["op"] not in JUDGED_OPS:
+                records.append({**rec, "outcome": "skipped", "why": "no success predicate for this op", "steps": 0})
+            elif not prefix_ok or done != k:
+                records.append({**rec, "outcome": "skipped", "why": "the reference prefix failed", "steps": 0})
             else:
                 records.append({**rec, **_run_skill(policy, episode, node, max_steps)})
         finally:

@@ -178,6 +178,16 @@ class SampleTable:
         f = self.frames
         return Batch(f.views[ctx], f.states[ctx], prompt, f.states[t, :7], f.actions[tgt], mask)
 
+    def joint_deltas(self, horizon: int, limit: int = 20_000) -> torch.Tensor:
+        """``q_target - q_t`` of the unmasked chunk entries of up to ``limit`` evenly strided samples, (M, 7): what
+        the network's joint-delta scale is measured on (over the whole chunk, so far entries are O(1) too)."""
+        rows = torch.linspace(0, len(self) - 1, min(len(self), limit)).round().long()
+        t, _, hi, _ = self.table[rows].unbind(1)
+        ahead = t[:, None] + torch.arange(horizon)
+        tgt = torch.minimum(ahead, hi[:, None])
+        mask = (ahead <= hi[:, None]) & self.valid[tgt]
+        return (self.frames.actions[tgt, :7] - self.frames.states[t, None, :7])[mask]
+
     def sample(self, rng: np.random.Generator, size: int, context: int, horizon: int) -> Batch:
         return self.batch(torch.from_numpy(rng.integers(0, len(self), size=size)), context, horizon)
 

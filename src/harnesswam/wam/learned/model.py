@@ -5,10 +5,10 @@ progress estimator's `SmallCNN`) and the normalised proprioception (q, u), fused
 (the MiniLM embedding of the skill prompt or the task instruction) and H learned query tokens join them; a
 Transformer encoder mixes all L + 1 + H tokens and each query token is read out as one action of the chunk.
 
-Joint targets are predicted relative to the current q (``q_target - q_t``, divided by a per-joint scale measured on
-the training data): a chunk then means "move this way from here", the same wherever the arm is, and the values are
-small and well conditioned; absolute targets would make the network memorise arm poses. The gripper command is
-predicted absolute (a target opening in [0, 1]).
+Joint targets are predicted relative to the current q (``q_target - q_t``, divided by a per-joint scale: the mean
+absolute delta over the training data's chunks): a chunk then means "move this way from here", the same wherever
+the arm is, and the values are small and well conditioned; absolute targets would make the network memorise arm
+poses. The gripper command is predicted absolute (a target opening in [0, 1]).
 """
 
 from __future__ import annotations
@@ -98,7 +98,8 @@ class LearnedWAMNet(nn.Module):
         self.register_buffer("delta_scale", torch.ones(N_JOINTS))
 
     def set_normalisation(self, states: torch.Tensor, deltas: torch.Tensor) -> None:
-        """Proprioception mean/std from ``states`` (N, 8) and the joint-delta scale from ``deltas`` (M, 7)."""
+        """Proprioception mean/std from ``states`` (N, 8) and the per-joint scale of the chunk's joint deltas
+        (their mean absolute value) from ``deltas`` (M, 7)."""
         self.state_mean.copy_(states.mean(0))
         self.state_std.copy_(states.std(0).clamp_min(1e-3))
         self.delta_scale.copy_(deltas.abs().mean(0).clamp_min(1e-3))

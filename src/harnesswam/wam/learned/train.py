@@ -145,9 +145,9 @@ def train_wam(
     text_table = torch.from_numpy(MiniLMEmbedder().embed(vocab))
     torch.manual_seed(config.seed)
     net = LearnedWAMNet(config.model)
-    train_rows = tables["train"].table[:, 0]
-    deltas = frames.actions[:, :7][train_rows] - frames.states[:, :7][train_rows]
-    net.set_normalisation(frames.states[train_rows], deltas)
+    net.set_normalisation(
+        frames.states[tables["train"].table[:, 0]], tables["train"].joint_deltas(config.model.horizon)
+    )
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     rng = np.random.default_rng(config.seed)
     steps = config.steps_per_epoch or max(1, len(tables["train"]) // config.batch_size)
