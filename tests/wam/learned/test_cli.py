@@ -101,3 +101,21 @@ def test_eval_wam_runs_a_task_conditioned_policy_on_the_whole_task(dataset, tmp_
     (episode,) = report["episodes"]
     assert report["max_task_steps"] == 30 and 30 <= episode["steps"] < 30 + 5  # stops within the chunk it runs
     assert len(episode["stages"]) >= 1 and episode["success"] is all(episode["stages"])
+
+
+def test_each_skill_is_judged_by_its_plan_nodes_effect_in_the_symbolic_state() -> None:
+    from harnesswam.commands.wam_train import _effect_holds
+    from harnesswam.envs.tabletop.spec import SymbolicState
+
+    def state(location="table", holding=None, drawer=0.0, presses=0):
+        return SymbolicState(0, {"cube": (0, 0, 0)}, {"cube": location}, {"top_drawer": drawer}, presses, holding, 1.0)
+
+    pick = {"op": "pick", "args": {"object": "cube"}}
+    place = {"op": "place", "args": {"object": "cube", "relation": "in", "target": "bowl"}}
+    opened, closed = ({"op": op, "args": {"target": "top_drawer"}} for op in ("open", "close"))
+    press = {"op": "press", "args": {"target": "button"}}
+    assert _effect_holds(pick, state("gripper", "cube"), 0) and not _effect_holds(pick, state(), 0)
+    assert _effect_holds(place, state("bowl"), 0) and not _effect_holds(place, state("table"), 0)
+    assert _effect_holds(opened, state(drawer=0.9), 0) and not _effect_holds(opened, state(drawer=0.2), 0)
+    assert _effect_holds(closed, state(drawer=0.0), 0) and not _effect_holds(closed, state(drawer=0.3), 0)
+    assert _effect_holds(press, state(presses=3), 2) and not _effect_holds(press, state(presses=2), 2)
