@@ -84,3 +84,17 @@ def test_a_task_run_is_conditioned_on_the_instruction(dataset, tmp_path) -> None
     result = train_wam(dataset, tmp_path / "task.pt", small_config(conditioning=Conditioning.TASK), show_progress=False)
     loaded = load(result.checkpoint)
     assert loaded.conditioning is Conditioning.TASK and loaded.vocab == (INSTRUCTION,)
+
+
+def test_the_frame_cache_is_reused_and_a_broken_one_is_named(dataset, tmp_path) -> None:
+    from harnesswam.progress.data import read_segments
+
+    ds, _ = read_segments(dataset)
+    first = load_frames(ds, range(len(ds)), 16, tmp_path, "key")
+    (cached,) = tmp_path.glob("wam-key-16.pt")
+    again = load_frames(ds, range(len(ds)), 16, tmp_path, "key")
+    assert torch.equal(first.views, again.views) and first.offsets == again.offsets
+    assert first.views.shape[2:] == (16, 16, 3) and first.image_size == SIZE
+    cached.write_bytes(b"torn")
+    with pytest.raises(UserError, match="not a readable frame cache; delete it"):
+        load_frames(ds, range(len(ds)), 16, tmp_path, "key")
