@@ -83,7 +83,8 @@ class TrainResult:
     seconds: float
 
 
-def _resume_path(out: Path) -> Path:
+def resume_path(out: Path) -> Path:
+    """Where a training run written to `out` keeps its resumable state."""
     return out.with_name(out.name + ".resume")
 
 
@@ -210,7 +211,7 @@ def train_progress(
     rng = np.random.default_rng(config.seed)
     state = {"epoch": 0, "best": float("inf"), "best_epoch": -1, "best_metrics": {}, "best_state": None, "history": []}
     if resume:
-        saved = _load_resume(out, run.fingerprint, config)
+        saved = load_resume(out, run.fingerprint, config)
         model.load_state_dict(saved["model"])
         opt.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = saved["rng"]
@@ -264,7 +265,7 @@ def train_progress(
                 "fingerprint": run.fingerprint,
                 "train_config": config.to_json(),
             },
-            _resume_path(out),
+            resume_path(out),
             force=True,
         )
     return TrainResult(
@@ -299,13 +300,15 @@ def check_train_output(out: Path, *, resume: bool, force: bool) -> None:
         return
     if out.exists():
         raise OutputExistsError(out)
-    if _resume_path(out).exists():
-        saved = _resume_path(out)
+    if resume_path(out).exists():
+        saved = resume_path(out)
         raise UserError(f"--out {out}: a saved run {saved} exists; continue it with --resume or pass --force")
 
 
-def _load_resume(out: Path, fingerprint: str, config: TrainConfig) -> dict[str, Any]:
-    path = _resume_path(out)
+def load_resume(out: Path, fingerprint: str, config: Any, data: str = "dataset") -> dict[str, Any]:
+    """The saved state of the run `out` (`resume_path`), refused in one line unless it was trained on the same
+    `data` (its segments' `fingerprint`) with the same `config` (a train config with `to_json`; epochs may grow)."""
+    path = resume_path(out)
     if not path.is_file():
         raise UserError(f"--resume: no training state at {path} (start without --resume)")
     try:
@@ -315,7 +318,7 @@ def _load_resume(out: Path, fingerprint: str, config: TrainConfig) -> dict[str, 
     if not isinstance(state, dict) or "fingerprint" not in state or "train_config" not in state:
         raise UserError(f"--resume: {path} is not a HarnessWAM training state")
     if state["fingerprint"] != fingerprint:
-        raise UserError(f"--resume: {path} was trained on a different dataset")
+        raise UserError(f"--resume: {path} was trained on a different {data}")
     stored = {k: v for k, v in state["train_config"].items() if k != "epochs"}
     current = {k: v for k, v in config.to_json().items() if k != "epochs"}
     if stored != current:

@@ -20,7 +20,7 @@ from harnesswam.progress.checkpoint import atomic_save
 from harnesswam.progress.data import read_segments
 from harnesswam.progress.evaluate import segments_fingerprint
 from harnesswam.progress.text import MiniLMEmbedder, build_vocab
-from harnesswam.progress.train import _lr_at, check_train_output, dataset_record
+from harnesswam.progress.train import _lr_at, check_train_output, dataset_record, load_resume, resume_path
 from harnesswam.wam.learned import checkpoint
 from harnesswam.wam.learned.data import Conditioning, SampleTable, load_frames, prompts_of
 from harnesswam.wam.learned.model import LearnedWAMConfig, LearnedWAMNet
@@ -103,10 +103,6 @@ def _val_loss(net: LearnedWAMNet, table: SampleTable, text_table: torch.Tensor, 
     return total / count
 
 
-def _resume_path(out: Path) -> Path:
-    return out.with_name(out.name + ".resume")
-
-
 @dataclass(frozen=True)
 class WAMTrainResult:
     """What a finished run reports."""
@@ -153,7 +149,7 @@ def train_wam(
     steps = config.steps_per_epoch or max(1, len(tables["train"]) // config.batch_size)
     state: dict[str, Any] = {"epoch": 0, "best": float("inf"), "best_epoch": -1, "best_state": None, "history": []}
     if resume:
-        saved = _load_resume(out, fingerprint, config)
+        saved = load_resume(out, fingerprint, config, "dataset or conditioning")
         net.load_state_dict(saved["model"])
         opt.load_state_dict(saved["optimizer"])
         rng.bit_generator.state = saved["rng"]
@@ -204,7 +200,7 @@ def train_wam(
             "fingerprint": fingerprint,
             "train_config": config.to_json(),
         }
-        atomic_save(resume_doc, _resume_path(out), force=True)
+        atomic_save(resume_doc, resume_path(out), force=True)
     return WAMTrainResult(
         checkpoint=out,
         best_epoch=state["best_epoch"],
@@ -213,26 +209,6 @@ def train_wam(
         samples={k: len(t) for k, t in tables.items()},
         seconds=time.time() - t0,
     )
-
-
-def _load_resume(out: Path, fingerprint: str, config: WAMTrainConfig) -> dict[str, Any]:
-    path = _resume_path(out)
-    if not path.is_file():
-        raise UserError(f"--resume: no training state at {path} (start without --resume)")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # torch's message proposes unsafe loading: never pass it on
-        raise UserError(f"--resume: {path} is not a readable training state") from None
-    if not isinstance(state, dict) or "fingerprint" not in state or "train_config" not in state:
-        raise UserError(f"--resume: {path} is not a HarnessWAM training state")
-    if state["fingerprint"] != fingerprint:
-        raise UserError(f"--resume: {path} was trained on a different dataset or conditioning")
-    stored = {k: v for k, v in state["train_config"].items() if k != "epochs"}
-    current = {k: v for k, v in config.to_json().items() if k != "epochs"}
-    if stored != current:
-        diff = sorted(k for k in current if stored.get(k) != current[k])
-        raise UserError(f"--resume: the training config differs from the saved run in {diff}")
-    return state
 
 
 def with_model(config: WAMTrainConfig, **model: Any) -> WAMTrainConfig:
