@@ -32,7 +32,7 @@ from harnesswam.manager._plan_writer import DRAWERS, explored_contents
 from harnesswam.manager.context import DecisionContext
 from harnesswam.manager.perception.types import FLOOR, GRIPPER, Percept
 from harnesswam.skills.conditions import Literal
-from harnesswam.skills.ontology import ontology
+from harnesswam.skills.ontology import EntityType, ontology, relation_for
 from harnesswam.state.belief import SceneBelief
 from harnesswam.state.facts import EpistemicStatus, ReportedFact
 from harnesswam.state.graph import TaskGraph
@@ -73,8 +73,11 @@ class EffectCheck:
     decisive: bool = False  # a failure the rest of the skill cannot undo (not just an effect not reached yet)
 
 
-def relation(place: str) -> str:
-    """The spatial word of a place id: "in" a bowl, the bin or a drawer, "on" anything else."""
+def relation(place: str, kind: str | None = None) -> str:
+    """The spatial word of a place: by its entity type `kind` when known (a percept's label, the belief), else by
+    the tabletop suite's ids: "in" a bowl, the bin or a drawer, "on" anything else."""
+    if kind is not None:
+        return relation_for(EntityType(kind)) or "on"
     return "in" if place in _CONTAINERS else "on"
 
 
@@ -84,10 +87,10 @@ def _fact(
     return ReportedFact(s, p, o, v, status, max(0.0, min(1.0, conf)), (kf,))
 
 
-def _place_fact(obj: str, location: str, conf: float, kf: str) -> ReportedFact:
+def _place_fact(obj: str, location: str, conf: float, kf: str, percept: Percept) -> ReportedFact:
     if location == GRIPPER:
         return _fact(obj, "holding", None, True, conf, kf)
-    return _fact(obj, relation(location), location, True, conf, kf)
+    return _fact(obj, relation(location, percept.type_of(location)), location, True, conf, kf)
 
 
 def _seen(percept: Percept, obj: str, cfg: RuleConfig) -> bool:
@@ -120,7 +123,7 @@ def check_literal(lit: Literal, percept: Percept, kf: str, memory_presses: int, 
             assert o is not None
             if o.location == place:
                 return EffectCheck(
-                    Check.CONFIRMED, (_place_fact(obj, place, o.confidence, kf),), f"{obj} seen at {place}"
+                    Check.CONFIRMED, (_place_fact(obj, place, o.confidence, kf, percept),), f"{obj} seen at {place}"
                 )
             where = (
                 "in the gripper"
@@ -130,7 +133,7 @@ def check_literal(lit: Literal, percept: Percept, kf: str, memory_presses: int, 
             dropped = o.location != GRIPPER  # released somewhere else: the place cannot come about any more
             return EffectCheck(
                 Check.FAILED,
-                (_place_fact(obj, o.location, o.confidence, kf),),
+                (_place_fact(obj, o.location, o.confidence, kf, percept),),
                 f"{obj} is {where}, not at {place}",
                 dropped,
             )
@@ -216,7 +219,7 @@ def _precondition_moved(node: Node, graph: TaskGraph, percept: Percept, kf: str,
             o = percept.object(obj)
             assert o is not None
             if o.location not in (parts[1], GRIPPER):
-                fact = _place_fact(obj, o.location, o.confidence, kf)
+                fact = _place_fact(obj, o.location, o.confidence, kf, percept)
                 why = f"{obj} is seen at {o.location}, not in {parts[1]} where the plan takes it from"
                 return Decision(Outcome.UNCERTAIN, DecisionKind.REPLAN, (fact,), revise=True, reason=why)
     return None
@@ -303,10 +306,11 @@ def _bind_one(
         places = [p for p in places if p is not None and (vtype != "drawer" or p in DRAWERS)]
         return (places[0], f"{target} was seen in {places[0]}") if places else (None, f"{target} not seen in a {vtype}")
     if region and not region.startswith("?"):
-        found = _current(belief, relation(region), region)
+        word = relation(region, belief.value(region, "type"))
+        found = _current(belief, word, region)
         if len(found) == 1:
-            return found[0], f"{found[0]} seen {relation(region)} {region}"
-        return None, f"{'nothing' if not found else 'several objects ' + str(found)} seen {relation(region)} {region}"
+            return found[0], f"{found[0]} seen {word} {region}"
+        return None, f"{'nothing' if not found else 'several objects ' + str(found)} seen {word} {region}"
     contents = explored_contents(belief)
     if var == "empty_drawer":
         empty = [d for d in DRAWERS if d in contents and not contents[d]]

@@ -33,6 +33,23 @@ CATEGORY_TYPES: Mapping[str, EntityType] = MappingProxyType(
     {"basket": EntityType.BOWL, "plate": EntityType.PLATE, "microwave": EntityType.DRAWER}
 )
 CONTAINER_REGIONS: Mapping[str, str] = MappingProxyType({"basket": "contain_region", "microwave": "heating_region"})
+# The words LIBERO's instructions use for a category where they are not its own (a detector's label set: what the
+# labelled oracle perception names an entity); any other category is named by its words (``alphabet_soup`` ->
+# "alphabet soup"), a drawer by its id's ("bottom drawer").
+CATEGORY_NAMES: Mapping[str, str] = MappingProxyType(
+    {
+        "porcelain_mug": "white mug",
+        "white_yellow_mug": "yellow and white mug",
+        "red_coffee_mug": "red mug",
+        "akita_black_bowl": "black bowl",
+        "cream_cheese": "cream cheese box",
+        "black_book": "book",
+        "desk_caddy": "caddy",
+        "flat_stove": "stove",
+        "white_cabinet": "cabinet",
+        "wooden_cabinet": "cabinet",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -43,6 +60,7 @@ class Entity:
     type: EntityType
     bddl: str  # the object or fixture (for a drawer: the cabinet) it belongs to
     region: str | None = None  # the BDDL region a placement "in" it targets (containers, drawers)
+    name: str = ""  # the words it is named by (`CATEGORY_NAMES`)
 
 
 @dataclass(frozen=True)
@@ -72,7 +90,8 @@ class LiberoScene:
                 etype = CATEGORY_TYPES.get(category, EntityType.OBJECT)
                 suffix = CONTAINER_REGIONS.get(category)
                 region = f"{name}_{suffix}" if suffix else None
-                entities[eid] = Entity(eid, etype, name, region)
+                words = CATEGORY_NAMES.get(category, category.replace("_", " "))
+                entities[eid] = Entity(eid, etype, name, region, words)
                 by_bddl[name] = eid
                 if region:
                     by_bddl[region] = eid
@@ -80,6 +99,6 @@ class LiberoScene:
             m = _DRAWER_REGION.match(region)
             if m is not None:
                 eid = f"{m.group('pos')}_drawer"
-                entities[eid] = Entity(eid, EntityType.DRAWER, m.group("fixture"), region)
+                entities[eid] = Entity(eid, EntityType.DRAWER, m.group("fixture"), region, eid.replace("_", " "))
                 by_bddl[region] = eid
         return cls(MappingProxyType(entities), MappingProxyType(by_bddl))

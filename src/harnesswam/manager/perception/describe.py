@@ -11,12 +11,12 @@ def _name(entity_id: str) -> str:
     return entity_id.replace("_", " ")
 
 
-def _where(location: str) -> str:
+def _where(location: str, percept: Percept) -> str:
     if location == GRIPPER:
         return "in the gripper"
     if location == FLOOR:
         return "on the floor (fallen off the table)"
-    return f"{relation_for(place_type(location)) or 'at'} the {_name(location)}"
+    return f"{relation_for(place_type(location, percept)) or 'at'} the {_name(location)}"
 
 
 def describe_percept(percept: Percept) -> str:
@@ -31,7 +31,7 @@ def describe_percept(percept: Percept) -> str:
                 if o.position and o.location not in (GRIPPER,)
                 else ""
             )
-            seen.append(f"the {_name(o.id)} {_where(o.location)}{at} ({o.confidence:.2f})")
+            seen.append(f"the {_name(o.id)} {_where(o.location, percept)}{at} ({o.confidence:.2f})")
         lines.append("Seen objects: " + "; ".join(seen) + ".")
     else:
         lines.append("No object is seen.")
@@ -46,5 +46,10 @@ def describe_percept(percept: Percept) -> str:
         lines.append("Drawers: " + "; ".join(states) + ".")
     if percept.button_visible:
         lines.append("The button is on the table.")
+    if percept.labels:
+        named = [f"{lab.id} is the {lab.name} ({lab.type}" + (f", {lab.image_x:.2f} across the view)" if lab.image_x
+                 is not None else ")") for lab in percept.labels]  # fmt: skip
+        lines.append("Entities (id: name, type, place across the agent view from left 0 to right 1): "
+                     + "; ".join(named) + ".")  # fmt: skip
     lines.append("Closed drawers and the inside of the bin cannot be seen from the fixed camera.")
     return "\n".join(lines)

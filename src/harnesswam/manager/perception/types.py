@@ -20,6 +20,8 @@ if TYPE_CHECKING:
 
 GRIPPER = "gripper"  # SeenObject.location of a held object
 FLOOR = "floor"  # SeenObject.location of an object seen below the table top
+NAME = "name"  # the fact (entity, "name", None) -> the words a labelling perceiver reads the entity as
+IMAGE_X = "image_x"  # the fact (entity, "image_x", None) -> its place across the agent view, 0 (left) .. 1 (right)
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,17 @@ class SeenDrawer:
 
 
 @dataclass(frozen=True)
+class EntityLabel:
+    """What a perceiver that names entities otherwise than by their ids says about one (LIBERO's oracle
+    perception: ``porcelain_mug`` is a "white mug"): its type, its name, and its place across the agent view."""
+
+    id: str
+    type: str  # an `skills.ontology.EntityType` value
+    name: str  # the words it is read as ("white mug", "left plate" is told by image_x)
+    image_x: float | None = None  # its place across the agent view: 0 the image's left edge, 1 its right
+
+
+@dataclass(frozen=True)
 class Percept:
     """Everything perceived in one observation (see the module docstring)."""
 
@@ -63,6 +76,11 @@ class Percept:
     holding: str | None  # the object id in the gripper, None when it holds nothing
     holding_confidence: float
     button_visible: bool
+    labels: tuple[EntityLabel, ...] = ()  # entity types and names, for scenes whose ids are not their kinds
+
+    def type_of(self, entity_id: str) -> str | None:
+        """The type a label gives the entity, if any (else the suite's id conventions apply)."""
+        return next((lab.type for lab in self.labels if lab.id == entity_id), None)
 
     def object(self, object_id: str) -> SeenObject | None:
         """The seen object with this id, if it was seen."""

@@ -1,31 +1,35 @@
 """The embedded reasoner: RGB perception, the instruction parser and the decision rules, no model (the CPU default).
 
-`EmbeddedReasoner(perceiver)` implements `Reasoner`:
+`EmbeddedReasoner(perceiver, reader=parse_instruction, name="embedded")` implements `Reasoner` (the `reader` turns the
+instruction into something with `plan(belief, prefix)`, `goals(belief)` and `objects`: the tabletop parser, or
+`manager.grounded.parse_grounded` where perception names the entities; `name` is what every call record says
+produced it):
 
 - `perceive`: ``perceiver(obs).facts(keyframe)``, plus what the instruction says exists: each object it names and
   the views do not show is added as an inferred ``type``/``color``/``shape`` fact (an object in a closed drawer is
   still a scene entity the plan can name; where it is stays unknown), the table (fixed furniture) when the
   belief has no type for it, and an inferred type for any entity the percept reports untyped (a container's id is
   its kind).
-- `plan`: `manager.instructions.parse_instruction` on the instruction, the plan written for the current belief
+- `plan`: the reader on the instruction, the plan written for the current belief
   (node ids prefixed ``r<k>.`` once a graph exists, so a revised plan never reuses an executed node's id). A
   replan after a failed projection that would give the same plan again is a `Refusal`.
 - `decide`: `manager.rules.decide` on ``perceiver(context.observation)``.
 - `verify_goal`: the parsed instruction's goal conditions on a fresh percept and the belief (what the views cannot
   show, e.g. an object in a closed drawer or the opaque bin, is taken from the belief; counts from memory).
 
-Every reply's `CallDetails` has reasoner ``"embedded"``, the measured latency and the JSON it produced as ``raw``.
+Every reply's `CallDetails` has the reasoner's `name` (``"embedded"`` by default), the measured latency and the JSON
+it produced as ``raw``.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from harnesswam.manager._plan_writer import DRAWERS, Goal
-from harnesswam.manager.instructions import ParsedInstruction, parse_instruction
+from harnesswam.manager.instructions import parse_instruction
 from harnesswam.manager.perception.types import Perceiver, Percept
 from harnesswam.manager.reasoners.base import CallDetails, Refusal, Reply
 from harnesswam.manager.rules import RuleConfig, decide, nonempty_drawers, relation, verified_presses
@@ -46,53 +50,69 @@ class EmbeddedReasoner:
 
     name = NAME
 
-    def __init__(self, perceiver: Perceiver, rules: RuleConfig | None = None) -> None:
+    def __init__(
+        self,
+        perceiver: Perceiver,
+        rules: RuleConfig | None = None,
+        reader: Callable[[str], Any] = parse_instruction,
+        name: str = NAME,
+    ) -> None:
         if not callable(perceiver):
             raise TypeError(f"EmbeddedReasoner needs a Perceiver (obs -> Percept), got {perceiver!r}")
+        if not callable(reader):
+            raise TypeError(f"EmbeddedReasoner needs an instruction reader (text -> parsed | Refusal), got {reader!r}")
+        if not isinstance(name, str) or not name:
+            raise TypeError(f"EmbeddedReasoner: name must be a non-empty string, got {name!r}")
         self.perceiver = perceiver
         self.rules = rules or RuleConfig()
+        self.reader = reader
+        self.name = name
 
     def perceive(self, state: TaskState, obs: Observation, keyframe: str) -> Reply[tuple[ReportedFact, ...]]:
         start = time.perf_counter()
         percept = self._percept(obs)
         facts = tuple(percept.facts(keyframe))
-        facts += untyped_entities(facts, percept, state) + instruction_facts(state, percept)
-        return _reply(facts, start, [f.to_json() for f in facts])
+        facts += untyped_entities(facts, percept, state) + instruction_facts(state, percept, self.reader)
+        return self._reply(facts, start, [f.to_json() for f in facts])
 
     def plan(self, state: TaskState, violations: Sequence[Violation] = ()) -> Reply[Any | Refusal]:
         start = time.perf_counter()
-        parsed = parse_instruction(state.instruction)
+        parsed = self.reader(state.instruction)
         if isinstance(parsed, Refusal):
-            return _reply(parsed, start, {"refusal": parsed.reason})
+            return self._reply(parsed, start, {"refusal": parsed.reason})
         prefix = f"r{len(state.memory.revisions()) + 2}." if len(state.graph) else ""
         plan = parsed.plan(state.belief, prefix)
         if isinstance(plan, Refusal):
-            return _reply(plan, start, {"refusal": plan.reason})
+            return self._reply(plan, start, {"refusal": plan.reason})
         plan = _keep_started_variables(plan, state)
         if violations and _same_plan(plan, _last_plan(state)):
             why = "; ".join(v.message for v in violations[:3])
             refusal = Refusal(f"the plan for the instruction does not project ({why}) and the parser has no other")
-            return _reply(refusal, start, {"refusal": refusal.reason})
-        return _reply(plan, start, plan)
+            return self._reply(refusal, start, {"refusal": refusal.reason})
+        return self._reply(plan, start, plan)
 
     def decide(self, state: TaskState, context: DecisionContext, keyframe: str) -> Reply[Decision]:
         start = time.perf_counter()
         decision = decide(context, self._percept(context.observation), keyframe, self.rules)
-        return _reply(decision, start, decision.to_json())
+        return self._reply(decision, start, decision.to_json())
 
     def verify_goal(self, state: TaskState, obs: Observation, keyframe: str) -> Reply[GoalVerdict]:
         start = time.perf_counter()
-        parsed = parse_instruction(state.instruction)
+        parsed = self.reader(state.instruction)
         if isinstance(parsed, Refusal):
             verdict = GoalVerdict(False, f"no goal: {parsed.reason}", (keyframe,))
         else:
             verdict = self._verify(state, parsed, self._percept(obs), keyframe)
         raw = {"satisfied": verdict.satisfied, "reason": verdict.reason, "evidence": list(verdict.evidence)}
-        return _reply(verdict, start, raw)
+        return self._reply(verdict, start, raw)
+
+    def _reply(self, value: Any, start: float, raw: Any) -> Reply[Any]:
+        details = CallDetails(self.name, time.perf_counter() - start, raw=(json.dumps(raw, sort_keys=True),))
+        return Reply(value, details)
 
     # -- goal verification ----------------------------------------------------------------------------------------
 
-    def _verify(self, state: TaskState, parsed: ParsedInstruction, percept: Percept, kf: str) -> GoalVerdict:
+    def _verify(self, state: TaskState, parsed: Any, percept: Percept, kf: str) -> GoalVerdict:
         try:
             goals = parsed.goals(state.belief)
         except ValueError as exc:
@@ -116,12 +136,15 @@ class EmbeddedReasoner:
             seen = percept.object(obj)
             if seen is not None and seen.confidence >= cfg.min_confidence and max(seen.pixels) >= cfg.min_pixels:
                 return seen.location == place, f"{obj} is seen at {seen.location}, not at {place}", []
-            fact = belief.get(obj, relation(place), place)
+            fact = belief.get(obj, relation(place, belief.value(place, "type")), place)
             ok = fact is not None and fact.value is True
             return ok, f"{obj} is neither seen nor believed at {place}", list(fact.evidence if ok and fact else ())
-        if goal.kind == "closed":
-            still_open = [d for d in DRAWERS if not _closed(d, percept, state, cfg)]
-            return not still_open, f"drawer(s) {still_open} not seen or believed closed", []
+        if goal.kind == "closed":  # the one named, or every drawer of the suite
+            named = (goal.subject,) if goal.subject else DRAWERS
+            still_open = [d for d in named if not _closed(d, percept, state, cfg)]
+            return not still_open, f"{', '.join(still_open)} not seen or believed closed", []
+        if goal.kind == "open":
+            return _is_open(goal.subject, percept, state, cfg), f"{goal.subject} not seen or believed open", []
         presses = verified_presses(state.graph, state.memory, "button")
         if goal.kind == "presses":
             return presses == goal.number, f"{presses} verified presses, {goal.number} asked for", []
@@ -129,11 +152,10 @@ class EmbeddedReasoner:
             n = nonempty_drawers(belief)
             return n is not None and presses == n, f"{presses} verified presses for {n} non-empty drawer(s)", []
         if goal.kind == "count_at":
-            inside = [
-                f.subject for f in belief.query(predicate=relation(goal.place), object=goal.place) if f.value is True
-            ]
+            word = relation(goal.place, belief.value(goal.place, "type"))
+            inside = [f.subject for f in belief.query(predicate=word, object=goal.place) if f.value is True]
             n = sum(1 for o in inside if o.endswith(f"_{goal.shape}"))
-            return n == goal.number, f"{n} {goal.shape}(s) believed {relation(goal.place)} {goal.place}", []
+            return n == goal.number, f"{n} {goal.shape}(s) believed {word} {goal.place}", []
         return False, f"unknown goal kind {goal.kind!r}", []
 
     def _percept(self, obs: Observation) -> Percept:
@@ -165,6 +187,13 @@ def _closed(drawer: str, percept: Percept, state: TaskState, cfg: RuleConfig) ->
     return state.belief.value(drawer, "open") is False
 
 
+def _is_open(drawer: str, percept: Percept, state: TaskState, cfg: RuleConfig) -> bool:
+    seen = percept.drawer(drawer)
+    if seen is not None and seen.open is not None and seen.confidence >= cfg.min_confidence:
+        return seen.open
+    return state.belief.value(drawer, "open") is True
+
+
 def untyped_entities(facts: tuple[ReportedFact, ...], percept: Percept, state: TaskState) -> tuple[ReportedFact, ...]:
     """Inferred type facts for the entities the percept reports whose type neither its facts nor the belief give
     (a container's id is its kind, drawers are drawers, seen objects objects, the button a button)."""
@@ -180,10 +209,12 @@ def untyped_entities(facts: tuple[ReportedFact, ...], percept: Percept, state: T
     )
 
 
-def instruction_facts(state: TaskState, percept: Percept) -> tuple[ReportedFact, ...]:
+def instruction_facts(
+    state: TaskState, percept: Percept, reader: Callable[[str], Any] = parse_instruction
+) -> tuple[ReportedFact, ...]:
     """Inferred type, colour and shape facts for the objects the instruction names that neither the percept nor
     the belief knows (a scene entity whose place is unknown)."""
-    parsed = parse_instruction(state.instruction)
+    parsed = reader(state.instruction)
     if isinstance(parsed, Refusal):
         return ()
     seen = {o.id for o in percept.objects}
@@ -223,8 +254,3 @@ def _same_plan(a: Any, b: Any) -> bool:
         return False
     steps = lambda p: [(n.get("op"), n.get("args")) for n in p.get("nodes", [])]  # noqa: E731
     return steps(a) == steps(b) and a.get("variables") == b.get("variables")
-
-
-def _reply(value: Any, start: float, raw: Any) -> Reply[Any]:
-    details = CallDetails(NAME, time.perf_counter() - start, raw=(json.dumps(raw, sort_keys=True),))
-    return Reply(value, details)
