@@ -280,9 +280,23 @@ class EpisodeResult:
     recoveries: int
     replans: int
     trace: str | None = None  # path of the episode trace, if one was written
+    # what produced the figures where it is not the default (e.g. "oracle-perception"): every table shows it
+    labels: tuple[str, ...] = ()
+    metrics: Mapping[str, float] = field(default_factory=dict)  # the judge's further scores (LIBERO: "sr_rc")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", _enum(ExitStatus, self.status, "episode: status"))
+        labels = self.labels
+        if isinstance(labels, str) or not all(isinstance(x, str) and x for x in labels):
+            raise UserError(f"episode: labels must be a list of non-empty strings, got {labels!r}")
+        object.__setattr__(self, "labels", tuple(labels))
+        metrics = dict(self.metrics) if isinstance(self.metrics, Mapping) else None
+        if metrics is None or not all(
+            isinstance(k, str) and k and not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+            for k, v in metrics.items()
+        ):
+            raise UserError(f"episode: metrics must map names to finite numbers, got {self.metrics!r}")
+        object.__setattr__(self, "metrics", MappingProxyType({k: float(v) for k, v in metrics.items()}))
         stages = dict(self.stages)
         if not all(isinstance(k, str) and k and isinstance(v, bool) for k, v in stages.items()):
             raise UserError(f"episode: stages must map stage names to booleans, got {stages}")
@@ -314,29 +328,40 @@ class EpisodeResult:
         return self.status is ExitStatus.SUCCESS
 
     def to_json(self) -> dict[str, Any]:
+        """The record; ``labels`` and ``metrics`` only when there are any (the tabletop suite's records have none)."""
+        extra: dict[str, Any] = {"labels": list(self.labels)} if self.labels else {}
+        if self.metrics:
+            extra["metrics"] = dict(self.metrics)
         return {
             "format": EPISODE_FORMAT,
             **{k: getattr(self, k) for k in _EPISODE_KEYS},
             "status": self.status.value,
             "stages": dict(self.stages),
             "sr_sub": self.sr_sub,
+            **extra,
         }
 
     @classmethod
     def from_json(cls, data: Any) -> EpisodeResult:
         """Read a record written by `to_json`; unknown or missing keys, or a stale sr_sub, raise UserError."""
         keys = ("format", *_EPISODE_KEYS, "sr_sub")
-        if not isinstance(data, Mapping) or set(data) != set(keys):
+        if not isinstance(data, Mapping) or not set(keys) <= set(data) <= set(keys) | set(_OPTIONAL_KEYS):
             got = sorted(data) if isinstance(data, Mapping) else type(data).__name__
-            raise UserError(f"episode: expected an object with keys {sorted(keys)}, got {got}")
+            raise UserError(
+                f"episode: expected an object with keys {sorted(keys)} (and optionally {list(_OPTIONAL_KEYS)}), "
+                f"got {got}"
+            )
         if data["format"] != EPISODE_FORMAT:
             raise UserError(f"episode: format must be {EPISODE_FORMAT!r}, got {data['format']!r}")
-        result = cls(**{k: data[k] for k in _EPISODE_KEYS})
+        if not isinstance(data.get("labels", []), list):
+            raise UserError(f"episode: labels must be a list of strings, got {data['labels']!r}")
+        result = cls(**{k: data[k] for k in (*_EPISODE_KEYS, *_OPTIONAL_KEYS) if k in data})
         if data["sr_sub"] != result.sr_sub:
             raise UserError(f"episode: sr_sub {data['sr_sub']!r} disagrees with its stages ({result.sr_sub})")
         return result
 
 
+_OPTIONAL_KEYS = ("labels", "metrics")
 _EPISODE_KEYS = (
     "task",
     "seed",

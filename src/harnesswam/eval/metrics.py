@@ -76,12 +76,16 @@ class Summary:
     replans: float | None
     steps: float | None
     wall_time: float | None
+    sr_rc: Rate | None = None  # RoboCerebra's SR_RC, when every episode's judge scored it (LIBERO)
 
     @classmethod
     def of(cls, results: Sequence[EpisodeResult]) -> Summary:
         n = len(results)
         wins = sum(task_success(r.stages.values()) for r in results)
         sub = math.fsum(subtask_fraction(r.stages.values()) for r in results)
+        rc = None
+        if results and all("sr_rc" in r.metrics for r in results):
+            rc = Rate.of(math.fsum(r.metrics["sr_rc"] for r in results), n)
 
         def mean(values: Iterable[float]) -> float | None:
             return math.fsum(values) / n if n else None
@@ -95,6 +99,7 @@ class Summary:
             mean(r.replans for r in results),
             mean(r.steps for r in results),
             mean(r.wall_time for r in results),
+            rc,
         )
 
     def to_json(self) -> dict[str, object]:
@@ -107,6 +112,7 @@ class Summary:
             "replans": self.replans,
             "steps": self.steps,
             "wall_time": self.wall_time,
+            **({"sr_rc": self.sr_rc.to_json()} if self.sr_rc is not None else {}),
         }
 
 

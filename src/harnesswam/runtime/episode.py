@@ -17,9 +17,17 @@ from harnesswam.wam.base import WAM
 
 
 def run_episode(
-    env: Env, judge: EpisodeJudge, wam: WAM, harness: Harness, seed: int, method: str = "harnesswam"
+    env: Env,
+    judge: EpisodeJudge,
+    wam: WAM,
+    harness: Harness,
+    seed: int,
+    method: str = "harnesswam",
+    labels: tuple[str, ...] = (),
 ) -> EpisodeResult:
-    """Run one episode of `env` at `seed` under `harness` and score it with `judge`."""
+    """Run one episode of `env` at `seed` under `harness` and score it with `judge`; `labels` say what produced
+    the result where it is not the default (oracle perception, an oracle progress signal). A judge with a
+    `metrics()` method (LIBERO's: SR_RC) adds its scores to the result."""
     t0 = time.perf_counter()
     outcome, started, stopped = None, False, ""
     try:
@@ -32,6 +40,7 @@ def run_episode(
         raise
     finally:
         verdict = judge.verdict()
+        metrics = getattr(judge, "metrics", None)
         status = outcome.status if outcome is not None else ExitStatus.ERROR
         result = EpisodeResult(
             task=env.task_id,
@@ -47,6 +56,8 @@ def run_episode(
             recoveries=outcome.recoveries if outcome is not None else 0,
             replans=outcome.replans if outcome is not None else 0,
             trace=str(harness.trace.path) if harness.trace.path is not None else None,
+            labels=labels,
+            metrics=metrics() if metrics is not None else {},
         )
         harness.trace.write("result", result.steps, result=result.to_json())
         harness.trace.close()
