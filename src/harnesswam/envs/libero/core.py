@@ -75,6 +75,7 @@ class LiberoSim:
         self._osc = True
         self.step_hooks: list = []  # called after every env step (the judge's SR_RC monitor)
         self.reset_hooks: list = []  # called at every reset
+        self._grasp_geoms: tuple[Any, ...] | None = None  # (sim, left pad ids, right pad ids, geom id -> entity)
 
     # ----- identity -------------------------------------------------------------------------------------
     @property
@@ -216,6 +217,38 @@ class LiberoSim:
     def predicate(self, literal: tuple[str, ...]) -> bool:
         """A BDDL predicate (``("in", "alphabet_soup_1", "basket_1_contain_region")``) evaluated now by LIBERO."""
         return bool(self.env.env._eval_predicate(list(literal)))
+
+    def held(self) -> str | None:
+        """The entity id of the movable object (a BDDL object) the gripper holds now, or None: robosuite's grasp
+        check (`ManipulationEnv._check_grasp`: a geom of each finger pad in contact with one of the object's
+        contact geoms), read from MuJoCo's contact list."""
+        self._require_episode()
+        _, left, right, owner = self._grasp_ids()
+        d = self.sim.data._data
+        touched: dict[str, set[str]] = {"left": set(), "right": set()}
+        for g1, g2 in d.contact.geom[: d.ncon]:
+            for pad, other in ((int(g1), int(g2)), (int(g2), int(g1))):
+                side = "left" if pad in left else "right" if pad in right else None
+                if side is not None and other in owner:
+                    touched[side].add(owner[other])
+        both = touched["left"] & touched["right"]
+        return min(both) if both else None  # (two objects pinched at once: the first by id, deterministically)
+
+    def _grasp_ids(self) -> tuple[Any, ...]:
+        """The finger pads' geom ids and each movable object's contact geoms, by id (computed once per model)."""
+        if self._grasp_geoms is not None and self._grasp_geoms[0] is self.sim.model:
+            return self._grasp_geoms
+        model, e = self.sim.model, self.env.env
+        pads = self.robot.gripper.important_geoms
+        left = frozenset(model.geom_name2id(g) for g in pads["left_fingerpad"])
+        right = frozenset(model.geom_name2id(g) for g in pads["right_fingerpad"])
+        owner = {
+            model.geom_name2id(g): self.scene.by_bddl[name]
+            for name in self.problem.objects
+            for g in e.objects_dict[name].contact_geoms
+        }
+        self._grasp_geoms = (model, left, right, owner)
+        return self._grasp_geoms
 
     def close(self) -> None:
         env, self.env = getattr(self, "env", None), None

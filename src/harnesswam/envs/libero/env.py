@@ -122,6 +122,10 @@ class LiberoPrivileged:
     def predicate(self, literal: tuple[str, ...]) -> bool:
         return self._sim.predicate(literal)
 
+    def held(self) -> str | None:
+        """The entity id of the movable object both finger pads touch now, or None (`LiberoSim.held`)."""
+        return self._sim.held()
+
     def embodiment_state(self) -> EmbodimentState:
         return self._sim.embodiment_state()
 
