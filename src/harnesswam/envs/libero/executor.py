@@ -10,7 +10,13 @@ WAM has behind the `wam.base.WAM` protocol, as the tabletop executor does:
 - it acts only through LIBERO's OSC_POSE actions; a grasp holds only if the fingers physically close on the object,
   so a precondition false in the world (placing while holding nothing) fails the way a policy fails;
 - it fails at seeded rates (`FailureConfig`, the tabletop executor's): a missed grasp closes the fingers 6 cm
-  above the object, a drop opens the gripper half-way through the transit, a stall holds the arm still.
+  above the object, a drop opens the gripper half-way through the transit, a stall holds the arm still. A close
+  grasps and carries nothing, so only a stall is drawn for it (as in the tabletop executor).
+
+Skills: pick (top-down; hollow objects by the rim), place in / on (an open cabinet drawer: on its bottom panel, in
+the gap its front wall and the handles above leave), close a cabinet drawer (a push on its handle with the closed
+fingers until LIBERO's own `close` predicate holds; a blocked drawer never gets there and the skill fails on its
+effect; one already shut is pressed against its stop, which LIBERO reads as closed), go home (holds still).
 
 Control: a P+I Cartesian loop on the grip site (notes/libero.md: a pure P command stalls 1-2 cm short against
 joint friction), straight segments at most 2.5 cm per step, the gripper pointing down and yawed so the fingers close
@@ -20,7 +26,7 @@ start. `status` is an oracle too (demos and tests only).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +35,7 @@ import numpy as np
 from harnesswam.envs.libero.env import LiberoPrivileged
 from harnesswam.envs.tabletop.executor.scripted import FailureConfig, SkillStatus
 from harnesswam.skills.capabilities import CapabilityProfile
+from harnesswam.skills.ontology import EntityType
 from harnesswam.types import ActionChunk, Observation
 
 DEFAULT_HORIZON = 5  # actions per chunk (0.25 s at 20 Hz)
@@ -39,6 +46,11 @@ VMAX = 0.5  # at most 0.025 m per step
 MISSED_GRASP_OFFSET = 0.06
 HOLLOW = ("mug", "bowl")  # BDDL categories grasped by the rim: wider than the 8 cm finger opening, or hollow
 RIM_DEPTH = 0.018  # m below the rim where the fingers pinch its wall (notes/libero.md)
+PUSH_PITCH = np.pi / 4  # close: the closed fingers point down and 45 deg into the push (a level hand hits the arm)
+PUSH_STANDOFF = 0.05  # m in front of the drawer's handle where the push starts
+PUSH_CLEARANCE = 0.08  # m above the handle at which the hand comes over to the push's start
+PUSH_OVERTRAVEL = 0.02  # m the push aims past the closed position (the joint's stop ends the travel)
+PUSH_PRESS_STEPS = 10  # steps the hand keeps pressing once LIBERO reads the drawer closed
 
 
 @dataclass(frozen=True)
@@ -51,6 +63,7 @@ class Segment:
     tol: float = 0.01
     max_steps: int = 150
     hold: int = 0
+    until: Callable[[], bool] | None = None  # ends the segment early when true (a push that reached its stop)
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
@@ -69,6 +82,24 @@ def _nearest_yaw(yaw: float, rot: np.ndarray) -> float:
     rotation keeps joint 7 inside its +-2.9 rad range (notes/libero.md; a turn past it never converges)."""
     now = float(np.arctan2(rot[1, 0], rot[0, 0]))
     return min((yaw + k * np.pi for k in (-2, -1, 0, 1, 2)), key=lambda y: abs(np.angle(np.exp(1j * (y - now)))))
+
+
+def _reach(lo: np.ndarray, hi: np.ndarray, direction: np.ndarray) -> float:
+    """How far the box (lo, hi) reaches along the unit `direction`."""
+    return float((lo + hi) / 2 @ direction + (hi - lo) / 2 @ np.abs(direction))
+
+
+def _pushing(direction: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """The closed fingers pointing down and `PUSH_PITCH` into the horizontal push `direction`, the hand's wide side
+    across the push; of the two finger signs, the one nearer the gripper's rotation `rot` now (joint 7's range)."""
+    ahead = direction / np.linalg.norm(direction)
+    z = np.sin(PUSH_PITCH) * ahead + np.cos(PUSH_PITCH) * np.array([0.0, 0.0, -1.0])
+    side = np.cross(np.array([0.0, 0.0, 1.0]), ahead)
+    options = []
+    for x in (side, -side):
+        R = np.column_stack([x, np.cross(z, x), z])
+        options.append((float(np.linalg.norm(_rotvec(R @ rot.T))), R))
+    return min(options, key=lambda t: t[0])[1]
 
 
 def _down(yaw: float) -> np.ndarray:
@@ -181,6 +212,84 @@ class _World:
     def bottom(self, bddl_name: str) -> float:
         return float(self.box(bddl_name)[0][2])
 
+    def _geom_box(self, g: int) -> tuple[np.ndarray, np.ndarray]:
+        m, d = self._md
+        Rg = d.geom_xmat[g].reshape(3, 3)
+        centre, ext = d.geom_xpos[g] + Rg @ m.geom_aabb[g][:3], np.abs(Rg) @ m.geom_aabb[g][3:]
+        return centre - ext, centre + ext
+
+    def _site_body(self, region: str) -> int:
+        m, _ = self._md
+        sid = self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_SITE, region)
+        return int(m.site_bodyid[sid]) if sid >= 0 else -1
+
+    def slide(self, region: str) -> _Slide | None:
+        """The drawer a region site rides on (its body's slide joint, from the cabinet's MJCF), or None."""
+        m, body = self._md[0], self._site_body(region)
+        first = m.body_jntadr[body] if body >= 0 else 0
+        joints = [j for j in range(first, first + (m.body_jntnum[body] if body >= 0 else 0))
+                  if m.jnt_type[j] == self.mj.mjtJoint.mjJNT_SLIDE]  # fmt: skip
+        if not joints:
+            return None
+        lo, hi = (float(x) for x in m.jnt_range[joints[0]])
+        closed = hi if abs(hi) < abs(lo) else lo  # the end of the travel nearer the modelled rest (0) is shut
+        return _Slide(self, body, joints[0], int(m.jnt_qposadr[joints[0]]), closed, np.sign(closed - (lo + hi) / 2))
+
+    def drawer_opening(self, region: str, slide: _Slide) -> np.ndarray:
+        """Where to put an object in an open drawer: the region site's centre, moved toward the drawer's front to
+        the middle of the gap between the drawer's front wall and what stands out of the cabinet above it (the
+        handles of the drawers above, 3 cm proud of its face) when that gap ends short of the centre. Measured on
+        LIBERO-10 task 3: the gap is 9.6-10 cm, a bowl 10.7 cm, so the descent ends on a rim and the opened
+        fingers let the bowl drop the last few centimetres into the drawer."""
+        m, d = self._md
+        shut = slide.axis()
+        centre, size = self.site(region)
+        sid = self.mj.mj_name2id(m, self.mj.mjtObj.mjOBJ_SITE, region)
+        front = float(centre @ shut) - float(np.abs(d.site_xmat[sid].reshape(3, 3).T @ shut) @ size)
+        cabinet = int(m.body_parentid[slide.body])
+        others = [b for b in range(m.nbody) if b == cabinet or (m.body_parentid[b] == cabinet and b != slide.body)]
+        face = min(-_reach(lo, hi, -shut) for b in others for lo, hi in self.body_boxes(b))
+        s = min(float(centre @ shut), (front + face) / 2)
+        return centre + shut * (s - float(centre @ shut))
+
+    def body_boxes(self, body: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The world boxes of one body's collision geoms."""
+        return [self._geom_box(g) for g in self._geoms({body})]
+
+    def floor_under(self, region: str) -> float | None:
+        """The top of the highest collision geom of the region's body that lies under the region site's centre
+        and below it (a drawer's bottom panel), or None."""
+        centre, _ = self.site(region)
+        tops = [float(hi[2]) for lo, hi in self.body_boxes(self._site_body(region))
+                if np.all(lo[:2] <= centre[:2]) and np.all(centre[:2] <= hi[:2]) and hi[2] < centre[2]]  # fmt: skip
+        return max(tops) if tops else None
+
+
+@dataclass(frozen=True)
+class _Slide:
+    """A drawer's slide joint: where its qpos is, which end of its range is shut, which way shuts it."""
+
+    world: _World
+    body: int
+    joint: int
+    qadr: int
+    closed: float  # qpos at the shut end of the range
+    sign: float  # +1 when shutting raises qpos
+
+    @property
+    def q(self) -> float:
+        return float(self.world._md[1].qpos[self.qadr])
+
+    def axis(self) -> np.ndarray:
+        """The world direction the drawer moves as it shuts."""
+        return self.sign * self.world._md[1].xaxis[self.joint].copy()
+
+    def handle(self) -> np.ndarray:
+        """The middle of the drawer's outermost face (its handle's front), where a push shuts it."""
+        out = -self.axis()
+        lo, hi = max(self.world.body_boxes(self.body), key=lambda box: _reach(*box, out))
+        return (lo + hi) / 2 + out * float((hi - lo) / 2 @ np.abs(out))
+
 
 class LiberoScriptedExecutor:
     """Oracle scripted skills in LIBERO behind the WAM protocol (see the module docstring)."""
@@ -273,7 +382,8 @@ class LiberoScriptedExecutor:
                 pos, rot = self._world.grip_pose()
                 dp = seg.pos - pos
                 rv = _rotvec(seg.rot @ rot.T) if seg.rot is not None else np.zeros(3)
-                if (np.linalg.norm(dp) >= seg.tol or np.linalg.norm(rv) >= 0.05) and self._seg_steps < seg.max_steps:
+                moving = np.linalg.norm(dp) >= seg.tol or np.linalg.norm(rv) >= 0.05
+                if moving and self._seg_steps < seg.max_steps and not (seg.until is not None and seg.until()):
                     self._integral = np.clip(self._integral + dp, -I_MAX, I_MAX)
                     self._grip = seg.grip
                     a = np.zeros(7)
@@ -298,6 +408,8 @@ class LiberoScriptedExecutor:
             yield from self._pick(self._bddl(args["object"]), injected == "missed_grasp")
         elif op == "place":
             yield from self._place(args["object"], args["target"], injected == "drop")
+        elif op == "close":
+            yield from self._close(args["target"])
         elif op == "go_home":
             self._check = lambda: True
             yield Segment(None, None, -1.0, hold=10)
@@ -333,7 +445,11 @@ class LiberoScriptedExecutor:
         if entity.region is not None:
             literal = ("in", name, entity.region)
             centre, size = w.site(entity.region)
-            floor = centre[2] + size[2]
+            floor = centre[2] + size[2]  # a container's region site sits on its floor
+            slide = w.slide(entity.region)
+            if slide is not None:  # a cabinet drawer: its site fills the drawer's box
+                floor = w.floor_under(entity.region) or floor
+                centre = w.drawer_opening(entity.region, slide)
         else:
             literal = ("on", name, entity.bddl)
             _, hi_t = w.box(entity.bddl)
@@ -357,3 +473,30 @@ class LiberoScriptedExecutor:
         yield Segment(None, None, -1.0, hold=10)
         here, _ = w.grip_pose()
         yield Segment(here + np.array([0.0, 0.0, 0.12]), R, -1.0, max_steps=60)
+
+    def _close(self, target: str) -> Iterator[Segment]:
+        """Push a cabinet drawer shut by its handle with the closed fingers (pitched into the push), press it
+        against its stop until LIBERO's own `close` predicate holds, then back off. A drawer that is blocked does
+        not reach its stop and the effect check fails; one already shut is pushed against its stop."""
+        w, entity = self._world, self._p.scene.entities[target]
+        slide = w.slide(entity.region) if entity.type is EntityType.DRAWER and entity.region else None
+        if slide is None:
+            # not a drawer: no push makes sense; a hinged door (the microwave's) has no scripted motion yet
+            self._failure = "precondition" if entity.type is not EntityType.DRAWER else "unsupported"
+            self._check = lambda: False
+            yield Segment(None, None, self._grip, hold=DEFAULT_HORIZON)
+            return
+        literal = ("close", entity.region)
+        self._check = lambda: self._p.predicate(literal)
+        shut = slide.axis()
+        handle = slide.handle()
+        R = _pushing(shut, w.grip_pose()[1])
+        start = handle - shut * PUSH_STANDOFF
+        yield Segment(start + np.array([0.0, 0.0, PUSH_CLEARANCE]), R, 1.0)
+        yield Segment(start, R, 1.0, max_steps=60)
+        travel = abs(slide.closed - slide.q)
+        end = handle + shut * (travel + PUSH_OVERTRAVEL)
+        yield Segment(end, R, 1.0, tol=0.005, max_steps=120, until=lambda: self._p.predicate(literal))
+        yield Segment(None, None, 1.0, hold=PUSH_PRESS_STEPS)
+        here, _ = w.grip_pose()
+        yield Segment(here - shut * PUSH_STANDOFF + np.array([0.0, 0.0, PUSH_CLEARANCE]), R, 1.0, max_steps=60)
