@@ -46,7 +46,7 @@ VMAX = 0.5  # at most 0.025 m per step
 MISSED_GRASP_OFFSET = 0.06
 HOLLOW = ("mug", "bowl")  # BDDL categories grasped by the rim: wider than the 8 cm finger opening, or hollow
 RIM_DEPTH = 0.018  # m below the rim where the fingers pinch its wall (notes/libero.md)
-PUSH_PITCH = np.pi / 4  # close: the closed fingers point down and 45 deg into the push (a level hand hits the arm)
+PUSH_PITCH = np.pi / 4  # close: fingers down and 45 deg into the push (notes/libero.md: a level push hit link 6)
 PUSH_STANDOFF = 0.05  # m in front of the drawer's handle where the push starts
 PUSH_CLEARANCE = 0.08  # m above the handle at which the hand comes over to the push's start
 PUSH_OVERTRAVEL = 0.02  # m the push aims past the closed position (the joint's stop ends the travel)
@@ -239,8 +239,8 @@ class _World:
         """Where to put an object in an open drawer: the region site's centre, moved toward the drawer's front to
         the middle of the gap between the drawer's front wall and what stands out of the cabinet above it (the
         handles of the drawers above, 3 cm proud of its face) when that gap ends short of the centre. Measured on
-        LIBERO-10 task 3: the gap is 9.6-10 cm, a bowl 10.7 cm, so the descent ends on a rim and the opened
-        fingers let the bowl drop the last few centimetres into the drawer."""
+        LIBERO-10 task 3: the gap is 9.6-10 cm, a bowl 10.7 cm, so on most init states the descent ends on a rim
+        and the opened fingers let the bowl drop the last few centimetres into the drawer."""
         m, d = self._md
         shut = slide.axis()
         centre, size = self.site(region)
