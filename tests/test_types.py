@@ -89,3 +89,27 @@ def test_the_records_import_no_numpy():
     code = "import json, sys; import harnesswam.types; print(json.dumps('numpy' in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
     assert json.loads(out.stdout) is False
+
+
+def test_labels_and_metrics_round_trip_and_old_records_still_read() -> None:
+    labelled = result(labels=("oracle-perception",), metrics={"sr_rc": 0.5})
+    data = labelled.to_json()
+    assert data["labels"] == ["oracle-perception"] and data["metrics"] == {"sr_rc": 0.5}
+    assert EpisodeResult.from_json(data) == labelled
+    plain = result().to_json()
+    assert "labels" not in plain and "metrics" not in plain  # the tabletop suite's records are unchanged
+    assert EpisodeResult.from_json(plain).labels == ()
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("labels", "oracle", "labels must be a list of non-empty strings"),
+        ("labels", ("",), "labels must be a list of non-empty strings"),
+        ("metrics", {"sr_rc": float("nan")}, "metrics must map names to finite numbers"),
+        ("metrics", {"sr_rc": True}, "metrics must map names to finite numbers"),
+    ],
+)
+def test_bad_labels_or_metrics_name_what_is_wrong(field, value, message) -> None:
+    with pytest.raises(UserError, match=message):
+        result(**{field: value})

@@ -61,3 +61,36 @@ def test_csv_has_one_line_per_cell_with_the_interval() -> None:
     assert float(cell["value"]) == 2 / 3 and cell["n"] == "3" and 0 < float(cell["low"]) < 2 / 3 < float(cell["high"])
     empty = next(r for r in rows if r["row"] == "w/o recovery" and r["family"] == "all" and r["metric"] == "sr_sub")
     assert empty["value"] == "" and empty["n"] == "0"
+
+
+def _libero(index: int, stages: list[bool], sr_rc: float, method: str = "harnesswam") -> EpisodeResult:
+    labels = () if method == "whole-task" else ("oracle-perception", "oracle-progress")
+    return EpisodeResult(f"libero/libero_10-{index}", 10000, method, "", ExitStatus.FAILURE, "",
+                         {f"s{i}": v for i, v in enumerate(stages)}, 10, 1.0, 0, 0, 0, None, labels,
+                         {"sr_rc": sr_rc})  # fmt: skip
+
+
+def test_libero_tables_add_sr_rc_per_task_and_name_the_labels() -> None:
+    from harnesswam.eval.report import tables
+
+    results = [
+        _libero(10, [True, True], 1.0),
+        _libero(4, [True, False], 0.5),
+        _libero(4, [False, False], 0.0, "whole-task"),
+    ]
+    table = tables(results, ["harnesswam", "whole-task"], [])["main"]
+    assert table.columns == ("libero_10-4", "libero_10-10", "all")  # task order, not text order
+    md = table.markdown().splitlines()
+    assert "Libero_10-4 SR_RC" in md[2] and "Average SR_RC" in md[2]
+    harness = next(line for line in md if line.startswith("| HarnessWAM"))
+    assert harness.startswith("| HarnessWAM [oracle-perception, oracle-progress] (n=2)")
+    cells = [c.strip() for c in harness.strip("|").split("|")][1:]
+    assert cells[:3] == ["0.0 [0.0, 79.3]", "50.0 [5.5, 94.5]", "50.0 [5.5, 94.5]"]  # task 4: SR_task, SR_sub, SR_RC
+    assert cells[-1].startswith("75.0 ")  # SR_RC pooled over both tasks
+    whole = next(line for line in md if line.startswith("| WAM + Whole Task"))
+    assert "[" not in whole.split("(n=")[0]  # no Task Manager, no progress signal: no label
+    assert table.latex().count(r"\mathrm{RC}") == 3
+
+
+def test_a_tabletop_table_has_no_sr_rc_column() -> None:
+    assert "SR_RC" not in _table().markdown()

@@ -58,7 +58,10 @@ def test_the_plan_projects_onto_the_libero_profile():
     plan = parse_grounded("put the white mug on the left plate").plan(belief)
     compiled = compile_plan(plan, SceneState.from_belief(belief), CapabilityProfile.scripted_libero())
     assert isinstance(compiled, CompiledPlan)
-    assert [n.prompt for n in compiled.nodes] == ["pick up the porcelain mug.", "place the porcelain mug on the plate 1."]
+    assert [n.prompt for n in compiled.nodes] == [
+        "pick up the porcelain mug",
+        "place the porcelain mug on the plate 1",
+    ]
 
 
 def test_both_and_a_drawer_closed_after():
@@ -77,7 +80,10 @@ def test_both_and_a_drawer_closed_after():
     assert {n["args"]["target"] for n in both["nodes"]} == {"basket"}
     parsed = parse_grounded("put the black bowl in the bottom drawer of the cabinet and close it")
     plan = parsed.plan(belief)
-    assert [(n["op"], n["args"].get("target")) for n in plan["nodes"]] == [("put", "bottom_drawer"), ("close", "bottom_drawer")]
+    assert [(n["op"], n["args"].get("target")) for n in plan["nodes"]] == [
+        ("put", "bottom_drawer"),
+        ("close", "bottom_drawer"),
+    ]
     assert plan["nodes"][1]["deps"] == [plan["nodes"][0]["id"]]
     assert Goal("closed", "bottom_drawer") in parsed.goals(belief)
     assert belief.value("basket", "type") == "bowl" and belief.get("alphabet_soup", "on", "table").value is True

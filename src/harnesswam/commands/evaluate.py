@@ -25,6 +25,7 @@ from harnesswam.errors import UserError
 DEFAULT_SEED_START = 10_000  # evaluation seeds: past every seed the shipped estimator's data (2000-2099) and the
 # documented held-out sets (1000-1023, 3000-3033, 6000-6005) used
 DEFAULT_METHODS = "harnesswam,static-plan,whole-task,oracle-upper-bound"
+LIBERO_METHODS = "harnesswam,static-plan,whole-task"  # the oracle upper bound is the tabletop suite's
 
 
 class Executor(enum.StrEnum):
@@ -39,8 +40,8 @@ def register(app: typer.Typer) -> None:
     """Add this area's commands to `app`."""
     app.command(
         "eval",
-        help="Evaluate methods and ablations on the tabletop suite on matched seeds; write results.jsonl, traces "
-        "and the paper's tables to --out (--resume continues an interrupted run).",
+        help="Evaluate methods and ablations on the tabletop suite (or LIBERO) on matched seeds; write results.jsonl, "
+        "traces and the paper's tables to --out (--resume continues an interrupted run).",
     )(eval_command)
     app.command(
         "eval-report",
@@ -52,11 +53,24 @@ def eval_command(
     out: Annotated[Path, typer.Option("--out", help="Directory for results.jsonl, traces/ and tables/.")],
     tasks: Annotated[str | None, typer.Option("--tasks", help="Comma-separated task ids (default: all).")] = None,
     family: Annotated[str | None, typer.Option("--family", help="Only the tasks of one family.")] = None,
+    suite: Annotated[
+        str | None,
+        typer.Option(
+            "--suite",
+            help="tabletop (the embedded suite) or libero (LIBERO-10's ten tasks unless --tasks names LIBERO ids; "
+            "the libero extra in its own virtualenv, docs/libero.md). Default: what --tasks names, else tabletop.",
+        ),
+    ] = None,
     rollouts: Annotated[int, typer.Option("--rollouts", help="Rollouts per task; rollout r uses seed S + r.")] = 20,
     seed_start: Annotated[
         int, typer.Option("--seed-start", help="S, the first evaluation seed (disjoint from training seeds).")
     ] = DEFAULT_SEED_START,
-    methods: Annotated[str, typer.Option("--methods", help="Comma-separated methods.")] = DEFAULT_METHODS,
+    methods: Annotated[
+        str | None,
+        typer.Option(
+            "--methods", help=f"Comma-separated methods (default: {DEFAULT_METHODS}; LIBERO: {LIBERO_METHODS})."
+        ),
+    ] = None,
     ablations: Annotated[
         str, typer.Option("--ablations", help="Ablations of harnesswam: none, all, or a comma-separated list.")
     ] = "none",
@@ -93,12 +107,14 @@ def eval_command(
     from harnesswam.commands.run import failure_option, progress_checkpoint
     from harnesswam.commands.sim import _check_image_size, _check_seed, select_tasks
     from harnesswam.data.paths import check_output_path
-    from harnesswam.eval.episodes import EpisodeOptions, specs
+    from harnesswam.eval.episodes import EpisodeOptions, is_libero, specs
     from harnesswam.eval.runner import check_listening, check_ray_address, check_seeds, evaluate
+    from harnesswam.manager.reasoners.base import ORACLE_METHOD
     from harnesswam.runtime.baselines import METHODS
     from harnesswam.runtime.config import ABLATIONS
 
-    task_ids = select_tasks(tasks, family)
+    task_ids = select_tasks(tasks, family, suite)
+    libero = is_libero(task_ids[0])
     for name, value in (("--rollouts", rollouts), ("--workers", workers)):
         if value < 1:
             raise UserError(f"{name} must be a positive integer, got {value}")
@@ -112,7 +128,9 @@ def eval_command(
     _check_seed(seed_start, max(rollouts, ablation_rollouts))
     _check_image_size(image_size)
     _check_image_size(view_size, "--view-size")
-    chosen = _names(methods, METHODS, "--methods")
+    chosen = _names(methods or (LIBERO_METHODS if libero else DEFAULT_METHODS), METHODS, "--methods")
+    if libero and ORACLE_METHOD in chosen:
+        raise UserError(f"the oracle upper bound is for the tabletop suite only; LIBERO's methods: {LIBERO_METHODS}")
     chosen_ablations = [] if ablations == "none" else list(ABLATIONS) if ablations == "all" else (
         _names(ablations, tuple(ABLATIONS), "--ablations"))  # fmt: skip
     enabled, scale = failure_option(failures)
@@ -122,8 +140,14 @@ def eval_command(
         raise UserError(f"--out {out} is a file; the results go into a directory")
     seeds = list(range(seed_start, seed_start + rollouts))
     ablation_seeds = list(range(seed_start, seed_start + ablation_rollouts))
-    checkpoint, training_seeds = progress_checkpoint(progress_ckpt)
-    check_seeds(sorted(set(seeds) | set(ablation_seeds)), training_seeds)
+    if libero:  # the labelled oracle progress signal: no estimator, no training seeds (eval/libero.py)
+        if progress_ckpt is not None:
+            raise UserError("no progress estimator is trained on LIBERO; LIBERO episodes use the labelled oracle "
+                            "progress signal: drop --progress-ckpt")  # fmt: skip
+        checkpoint, training_seeds = None, None
+    else:
+        checkpoint, training_seeds = progress_checkpoint(progress_ckpt)
+        check_seeds(sorted(set(seeds) | set(ablation_seeds)), training_seeds)
     plan = specs(task_ids, seeds, chosen) + [s for s in specs(task_ids, ablation_seeds, [], chosen_ablations)]
     options = EpisodeOptions(
         image_size=image_size,

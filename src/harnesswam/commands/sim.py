@@ -31,12 +31,24 @@ def register(app: typer.Typer) -> None:
     )
 
 
-def select_tasks(tasks: str | None, family: str | None) -> list[str]:
-    """Task ids from `--tasks ID,ID` or `--family F` (default: every registered task)."""
+SUITES = ("tabletop", "libero")
+LIBERO_DEFAULT = "libero_10"  # `--suite libero` without --tasks: LIBERO-10's ten tasks
+
+
+def select_tasks(tasks: str | None, family: str | None, suite: str | None = None) -> list[str]:
+    """Task ids from `--tasks ID,ID` or `--family F` (default: every registered task of `suite`). LIBERO task ids
+    (``libero/<suite>-<index>``) are checked against the installed LIBERO (the `libero` extra); a list mixing
+    suites, or ids of another suite than `--suite`, is refused."""
     from harnesswam.envs.tabletop.tasks import TASKS, family_tasks, get_task
 
+    if suite is not None and suite not in SUITES:
+        raise UserError(f"unknown --suite {suite!r}; choose one of {', '.join(SUITES)}")
     if tasks and family:
         raise UserError("give either --tasks or --family, not both")
+    ids = [t.strip() for t in (tasks or "").split(",") if t.strip()]
+    libero = [t for t in ids if t.startswith("libero/")]
+    if suite == "libero" or libero:
+        return _libero_tasks(ids, libero, family, suite)
     if family:
         return [t.id for t in family_tasks(family)]
     if tasks is not None:
@@ -45,6 +57,20 @@ def select_tasks(tasks: str | None, family: str | None) -> list[str]:
             raise UserError(f"--tasks needs at least one task id, got {tasks!r}")
         return [get_task(t).id for t in ids]
     return list(TASKS)
+
+
+def _libero_tasks(ids: list[str], libero: list[str], family: str | None, suite: str | None) -> list[str]:
+    from harnesswam.envs.libero.tasks import resolve_libero_task
+
+    if family:
+        raise UserError("--family selects tabletop tasks; give LIBERO tasks with --tasks libero/<suite>-<index>")
+    if suite == "tabletop":
+        raise UserError(f"{libero[0]} is a LIBERO task: give --suite libero (or leave --suite out)")
+    if len(libero) != len(ids):
+        other = next(t for t in ids if not t.startswith("libero/"))
+        raise UserError(f"--tasks mixes suites ({other!r} is not a LIBERO task); evaluate one suite at a time")
+    chosen = ids or [f"libero/{LIBERO_DEFAULT}-{k}" for k in range(10)]
+    return [resolve_libero_task(t).task_id for t in chosen]
 
 
 def _check_seed(seed: int, episodes: int = 1) -> None:

@@ -22,7 +22,7 @@ import typer
 
 from harnesswam.commands._output import print_json
 from harnesswam.errors import UserError
-from harnesswam.wam.learned.data import Conditioning
+from harnesswam.wam.learned.conditioning import Conditioning
 
 DEFAULT_SKILL_STEPS = 400  # the reference rollouts' per-skill cap (`envs.tabletop.rollout.DEFAULT_SKILL_STEPS`)
 

@@ -107,7 +107,8 @@ def run_one(spec: EpisodeSpec, options: EpisodeOptions) -> EpisodeResult:
 
     built = build(spec, options)
     try:
-        return run_episode(built.episode.env, built.episode.judge, built.wam, built.runner, spec.seed, spec.method)
+        env, judge = built.episode.env, built.episode.judge
+        return run_episode(env, judge, built.wam, built.runner, spec.seed, spec.method, built.labels)
     finally:
         built.close()
 
@@ -116,9 +117,10 @@ def run_one(spec: EpisodeSpec, options: EpisodeOptions) -> EpisodeResult:
 class Built:
     """The parts of one episode, ready to run (`build`); close it after."""
 
-    episode: Any  # envs.tabletop.env.TabletopEpisode
+    episode: Any  # envs.tabletop.env.TabletopEpisode (or envs.libero.env.LiberoEpisode)
     wam: Any
     runner: Any  # a runtime.baselines.make_runner runner (its trace and timer are `runner.trace`)
+    labels: tuple[str, ...] = ()  # what the episode's result must say produced it (LIBERO: the oracle signals)
 
     def close(self) -> None:
         self.runner.trace.close()
@@ -141,7 +143,6 @@ def build(spec: EpisodeSpec, options: EpisodeOptions) -> Built:
     from harnesswam.runtime.trace import Trace
     from harnesswam.skills.capabilities import CapabilityProfile
 
-    profile = CapabilityProfile.scripted_tabletop()
     config = preset(spec.ablation or "harnesswam")
     path = None
     if options.trace_dir is not None:
@@ -149,6 +150,11 @@ def build(spec: EpisodeSpec, options: EpisodeOptions) -> Built:
         if path.exists():  # a trace of an episode that did not finish: it is run again from the start
             path.unlink()
     trace = Trace(path, keyframe_size=options.keyframe_size, monitors=options.monitors)
+    if is_libero(spec.task):
+        from harnesswam.eval.libero import build_libero
+
+        return build_libero(spec, options, config, trace)
+    profile = CapabilityProfile.scripted_tabletop()
     ep = make_tabletop(
         spec.task, render=True, image_size=options.image_size, view_size=options.view_size, defer_views=True
     )
@@ -172,6 +178,11 @@ def build(spec: EpisodeSpec, options: EpisodeOptions) -> Built:
             wam.close()
         ep.close()
         raise
+
+
+def is_libero(task: str) -> bool:
+    """Whether a task id names a LIBERO task (``libero/<suite>-<index>``; envs/libero/tasks.py)."""
+    return task.startswith("libero/")
 
 
 def failure_config(options: EpisodeOptions) -> Any:

@@ -145,17 +145,19 @@ def _family(family: str) -> str:
 
 
 def _rates(table: Table) -> str:
-    """The table as HTML: a column pair (SR_task, SR_sub) per family and the average, each cell with its interval."""
+    """The table as HTML: a column per metric (SR_task, SR_sub; LIBERO's SR_RC) per family and the average, each cell
+    with its interval."""
     head = '<tr><th rowspan="2">method</th>' + "".join(
-        f'<th class="r fam" colspan="2">{escape(_family(f))}</th>' for f in table.columns
+        f'<th class="r fam" colspan="{len(table.metrics)}">{escape(_family(f))}</th>' for f in table.columns
     )
-    head += "</tr><tr>" + "".join(f'<th class="r">{escape(name)}</th>' for _ in table.columns for _, name, _ in METRICS)
+    names = [name for _, name, _ in table.metrics]
+    head += "</tr><tr>" + "".join(f'<th class="r">{escape(name)}</th>' for _ in table.columns for name in names)
     rows = []
     for i, row in enumerate(table.rows):
         n = table.cells[(i, AVERAGE, "sr_task")].n
         cells = []
         for f in table.columns:
-            for metric, name, _ in METRICS:
+            for metric, name, _ in table.metrics:
                 rate = table.cells[(i, f, metric)]
                 title = f"{row.label}, {_family(f)} {name}: n = {rate.n}"
                 if rate.value is None:

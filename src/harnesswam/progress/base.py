@@ -2,7 +2,9 @@
 
 `ProgressModel` is F_phi as the fast loop sees it: `reset(prompt)` when a skill starts, then `push(obs)` once per
 control step, each returning a `ProgressEstimate` (p_t, c_t). `progress.estimator.ProgressEstimator` (torch) is
-the shipped implementation; any object with these two methods plugs in.
+the shipped implementation; any object with these two methods plugs in. One that does not read the observation's
+views (LIBERO's oracle signal, which reads simulator state) says so with ``reads_views = False``, and the loop then
+renders no view for it.
 """
 
 from __future__ import annotations

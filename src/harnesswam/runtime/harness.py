@@ -64,6 +64,9 @@ class Harness:
         self.trace = trace or Trace()
         self.planner = self.parts.planning(manager, self.parts.projector, self.config, self.trace)
         self.current: Run | None = None  # the episode in progress (the last one after `run` returned)
+        # a progress model that does not read the views (`reads_views = False`: LIBERO's oracle signal) leaves each
+        # step's views unrendered unless the WAM reads them
+        self._render_steps = bool(getattr(progress, "reads_views", True))
 
     def run(self, env: Env, wam: WAM, obs: Observation) -> LoopOutcome:
         """One episode from its first observation `obs`. Whatever a component raises ends the episode with status
@@ -180,7 +183,8 @@ class Harness:
         for action in chunk.actions:
             with timer.part("sim"):
                 run.obs = run.env.step(action)
-                run.obs.views()  # the progress model reads them: rendered here, timed as simulation
+                if self._render_steps:  # the progress model reads them: rendered here, timed as simulation
+                    run.obs.views()
             executed.append(run.obs)
             with timer.part("progress"):
                 estimate = self.progress.push(run.obs)

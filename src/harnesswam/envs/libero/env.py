@@ -98,6 +98,10 @@ class LiberoJudge:
     def verdict(self) -> Verdict:
         return Verdict(self.stage_names(), self.stage_status())
 
+    def metrics(self) -> dict[str, float]:
+        """The scores beside the stages an episode result carries: RoboCerebra's SR_RC."""
+        return {"sr_rc": self.sr_rc()}
+
 
 class LiberoPrivileged:
     """Simulator truth of a LIBERO episode (the scripted executor, the labelled oracle perception, tests)."""

@@ -14,8 +14,10 @@ the detector reports a stall. The references are taken at `reset`; each `push` r
 - pick X: p = 0.6 x the grip site's approach to X's collision box (1 - distance / distance at reset), + 0.2 while
   X is held, + 0.2 x X's lift over its bottom at reset (0..3 cm) while held; c = X held and its bottom >= 3 cm
   above its height at reset.
-- place X rel T: p = 0.8 x X's horizontal approach to the target (its body origin to the region site's centre, or
-  to T's origin) until LIBERO's predicate of the placement holds (``in X region`` for a target with a region, else
+- place X rel T: p = 0.6 x X's horizontal approach to the target (its body origin to the region site's centre, or
+  to T's origin) + 0.2 x its descent onto the target (its bottom's height over the region's floor or T's top,
+  against that at reset; without it the descent onto a plate showed no gain for 80 steps and stalled) until
+  LIBERO's predicate of the placement holds (``in X region`` for a target with a region, else
   ``on X T``; the executor's), then 0.9 while X is still held, 1.0 once released; c = the predicate holds and
   nothing is held.
 - close T / open T: p = the fraction of the articulation's travel from its position at reset to the near end of
@@ -72,6 +74,7 @@ class LiberoOracleProgress:
     """The labelled oracle progress signal of a LIBERO episode (`ProgressModel`; see the module docstring)."""
 
     label = ORACLE_PROGRESS_LABEL
+    reads_views = False  # it reads simulator state: the loop need not render each step's views for it
 
     def __init__(self, privileged: LiberoPrivileged, profile: CapabilityProfile | None = None) -> None:
         if not isinstance(privileged, LiberoPrivileged):
@@ -157,22 +160,32 @@ class LiberoOracleProgress:
 
             def centre() -> np.ndarray:
                 return w.site(entity.region)[0]
+
+            def floor() -> float:
+                c, size = w.site(entity.region)
+                return float(c[2] + size[2])
         else:
             literal = ("on", name, entity.bddl)
 
             def centre() -> np.ndarray:
                 return w.origin(entity.bddl)
 
+            def floor() -> float:
+                return float(w.box(entity.bddl)[1][2])
+
         def horizontal() -> float:
             return float(np.linalg.norm((w.origin(name) - centre())[:2]))
 
-        h0 = max(horizontal(), MIN_REFERENCE)
+        def height() -> float:  # the held object's bottom over the surface it is put on
+            return max(w.bottom(name) - floor(), 0.0)
+
+        h0, v0 = max(horizontal(), MIN_REFERENCE), max(height(), MIN_REFERENCE)
 
         def signal() -> tuple[float, float]:
             free = self._p.held() is None
             if self._p.predicate(literal):
                 return (1.0, 1.0) if free else (0.9, 0.0)
-            return 0.8 * _approach(horizontal(), h0), 0.0
+            return 0.6 * _approach(horizontal(), h0) + 0.2 * _approach(height(), v0), 0.0
 
         return signal
 

@@ -14,7 +14,6 @@ and targets the actions ``t..t+H-1`` (the action at frame t is the one sent from
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,16 +25,10 @@ from harnesswam.errors import UserError
 from harnesswam.progress.checkpoint import atomic_save
 from harnesswam.progress.data import SkillSegment
 from harnesswam.progress.text import canonical_prompt
+from harnesswam.wam.learned.conditioning import Conditioning
 
 torch = require("torch", "train")
 tqdm = require("tqdm", "train").tqdm
-
-
-class Conditioning(enum.StrEnum):
-    """What the policy is conditioned on."""
-
-    SKILL = "skill"  # subtask segments with their canonical prompts (HarnessWAM, WAM + Static Plan)
-    TASK = "task"  # whole episodes with the global instruction (WAM + Whole Task)
 
 
 @dataclass(frozen=True)
