@@ -128,7 +128,8 @@ def eval_command(
     _check_seed(seed_start, max(rollouts, ablation_rollouts))
     _check_image_size(image_size)
     _check_image_size(view_size, "--view-size")
-    chosen = _names(methods or (LIBERO_METHODS if libero else DEFAULT_METHODS), METHODS, "--methods")
+    default = LIBERO_METHODS if libero else DEFAULT_METHODS
+    chosen = _names(default if methods is None else methods, METHODS, "--methods")
     if libero and ORACLE_METHOD in chosen:
         raise UserError(f"the oracle upper bound is for the tabletop suite only; LIBERO's methods: {LIBERO_METHODS}")
     chosen_ablations = [] if ablations == "none" else list(ABLATIONS) if ablations == "all" else (
