@@ -44,7 +44,8 @@ import numpy as np
 
 from harnesswam._optional import require
 from harnesswam.errors import UserError, WAMProtocolError
-from harnesswam.types import EmbodimentState, EpisodeEnd, EpisodeResult, ExitStatus, Observation
+from harnesswam.integrations.forwarding import BenchmarkEnded, BenchmarkGone, ForwardingEnv, hold, public_url
+from harnesswam.types import EpisodeResult, ExitStatus, Observation
 from harnesswam.wam.vla_eval import EPISODE_KEY, VlaEvalMapping
 from harnesswam.wam.websocket import SIM_STATE_KEY
 
@@ -54,22 +55,8 @@ _specs = require("vla_eval.specs", "vla-eval")
 DEFAULT_STEP_BUDGET = 300  # control steps when neither the options nor the task give a budget (vla-eval's default)
 DEFAULT_ACT_TIMEOUT_S = 60.0  # seconds the harness may take for one action (Task Manager calls and the WAM included)
 STOP_TIMEOUT_S = 30.0  # seconds a stopped harness thread may take to unwind before the result is written without it
-# drive_to's stopping rule, as envs/tabletop/core.py's: joints and gripper close to the target, the arm at rest
-DRIVE_TOL_Q, DRIVE_TOL_U, DRIVE_TOL_QVEL, CONTROL_DT = 0.01, 0.03, 0.05, 0.05
 METHOD = "harnesswam"
 ENDED = "the benchmark ended the episode"
-
-
-class BenchmarkEnded(EpisodeEnd):
-    """The benchmark ended the episode (its step limit or its own success check) before the harness finished."""
-
-    status = ExitStatus.BUDGET
-
-
-class BenchmarkGone(EpisodeEnd):
-    """The benchmark disconnected, or an action was not delivered in time: the episode cannot go on."""
-
-    status = ExitStatus.ERROR
 
 
 @dataclass(frozen=True)
@@ -126,49 +113,6 @@ class ServerOptions:
 
 _END = object()  # put in the observation queue: the episode is over
 _FINISHED = object()  # put in the action queue: the harness returned
-
-
-class ForwardingEnv:
-    """The `envs.base.Env` of a served episode: actions go to the benchmark, observations come back (module doc)."""
-
-    def __init__(self, session: Session, task_id: str, instruction: str, step_budget: int, first: Observation):
-        self.task_id, self.instruction, self.step_budget = task_id, instruction, step_budget
-        self._session, self._obs, self._prev = session, first, first
-
-    def reset(self, seed: int | None = None) -> Observation:
-        if self._obs.step != 0:
-            raise UserError("a served episode is reset by its benchmark, not by the harness")
-        return self._obs
-
-    def step(self, action: np.ndarray) -> Observation:
-        self._prev, self._obs = self._obs, self._session.exchange(np.asarray(action, dtype=np.float64))
-        return self._obs
-
-    def observe(self) -> Observation:
-        return self._obs
-
-    def view(self) -> Observation:
-        return self._obs
-
-    def embodiment_state(self) -> EmbodimentState:
-        return self._obs.embodiment()
-
-    def drive_to(self, target: EmbodimentState, max_steps: int) -> Observation:
-        """Recovery as actions: command `target` until joints and gripper are within tolerance and the arm is at
-        rest (its speed estimated from the last two observations), or `max_steps` steps."""
-        q0 = np.asarray(target.q, dtype=np.float64)
-        action = np.concatenate([q0, [float(target.u)]])
-        for _ in range(max_steps):
-            q = np.asarray(self._obs.q)
-            speed = np.max(np.abs(q - np.asarray(self._prev.q))) / CONTROL_DT
-            near = np.max(np.abs(q - q0)) < DRIVE_TOL_Q and abs(self._obs.u - target.u) < DRIVE_TOL_U
-            if near and (speed < DRIVE_TOL_QVEL or self._obs.step == 0):
-                break
-            self.step(action)
-        return self._obs
-
-    def close(self) -> None:
-        """Nothing to release: the benchmark owns the simulator."""
 
 
 class MirrorExecutor:
@@ -398,21 +342,6 @@ class Session:
             replans=outcome.replans if outcome is not None else 0,
             trace=str(trace) if trace is not None else None,
         )  # fmt: skip
-
-
-def public_url(url: str) -> str:
-    """`url` without any user:password part (what may be printed and recorded of an endpoint)."""
-    from urllib.parse import urlsplit, urlunsplit
-
-    parts = urlsplit(url)
-    if "@" not in parts.netloc:
-        return url
-    return urlunsplit(parts._replace(netloc=parts.netloc.rsplit("@", 1)[1]))
-
-
-def hold(obs: Observation) -> np.ndarray:
-    """The action that keeps the arm where it is: the current joints and gripper opening."""
-    return np.concatenate([np.asarray(obs.q, dtype=np.float64), [float(obs.u)]])
 
 
 def _stages(metrics: Mapping[str, Any] | None) -> dict[str, bool]:
