@@ -92,19 +92,25 @@ def test_the_adapter_subclasses_robomemarenas_base_when_it_is_importable(tmp_pat
 # ----- a real LIBERO episode (marker libero) ---------------------------------------------------------------------
 class LiberoRunnerEnv:
     """The env RoboMemArena's runner steps, over our LIBERO core: raw LIBERO observation dicts (its keys, its
-    upside-down views); the wait steps go to LIBERO directly, so the core's step count is the adapter's steps."""
+    upside-down views); the wait steps go to LIBERO directly, so the core's step count is the adapter's steps. The
+    views are rendered at reset and every `RENDER_EVERY` steps, else the last ones are sent again: two renders cost
+    about 0.4 s a step on this machine, and the oracle parts inside read none."""
+
+    RENDER_EVERY = 50
 
     def __init__(self, ep, size: int) -> None:
-        self.ep, self.sim, self.size = ep, ep.privileged.sim, size
+        self.ep, self.sim, self.size, self.views = ep, ep.privileged.sim, size, {}
 
     def raw(self) -> dict:
         obs = dict(self.sim.env.env._get_observations())
-        for key, cam in (("agentview_image", "agentview"), ("robot0_eye_in_hand_image", "robot0_eye_in_hand")):
-            obs[key] = self.sim.sim.render(width=self.size, height=self.size, camera_name=cam)  # as LIBERO renders
-        return obs
+        if not self.views or self.sim.step_index % self.RENDER_EVERY == 0:
+            for key, cam in (("agentview_image", "agentview"), ("robot0_eye_in_hand_image", "robot0_eye_in_hand")):
+                self.views[key] = self.sim.sim.render(width=self.size, height=self.size, camera_name=cam)  # upside down
+        return {**obs, **self.views}
 
     def reset(self, seed: int) -> dict:
         self.sim.reset(seed)
+        self.views = {}
         return self.raw()
 
     def step(self, action, wait: bool = False) -> dict:
@@ -146,12 +152,12 @@ def libero_parts():
     from harnesswam.envs.tabletop.executor.scripted import FailureConfig
     from harnesswam.runtime.config import HarnessConfig
 
-    ep = make_libero("libero/libero_10-3")
+    ep = make_libero("libero/libero_10-7")
     p = ep.privileged
     parts = dict(
         wam=LiberoScriptedExecutor(p, failures=FailureConfig.off(), seed=0), progress=LiberoOracleProgress(p),
         perceiver=LiberoOraclePerceiver(p), config=HarnessConfig(milestones=LIBERO_MILESTONES),
-        labels=(ORACLE_PERCEPTION_LABEL, ORACLE_PROGRESS_LABEL), task="libero/libero_10-3", step_budget=1000,
+        labels=(ORACLE_PERCEPTION_LABEL, ORACLE_PROGRESS_LABEL), task="libero/libero_10-7", step_budget=1000,
     )  # fmt: skip
     try:
         yield ep, parts
@@ -168,10 +174,13 @@ def test_the_harness_completes_a_libero_task_inside_robomemarenas_loop(libero_pa
     prompt = ep.privileged.sim.problem.language  # what RoboMemArena's runner derives from the task's BDDL
     chunks = run_episode(adapter, env, prompt, seed=0, max_steps=1000)
     assert all(c.shape == (1, 7) and c.dtype == np.float32 and np.all(np.abs(c) <= 1) for c in chunks)
-    assert adapter.finished and all(ep.judge.stage_status()), ep.judge.stage_names()
+    assert adapter.finished and all(ep.judge.stage_status()), (ep.judge.stage_names(), ep.judge.stage_status())
     assert chunks[-1][0, :6].tolist() == [0.0] * 6  # a finished harness holds the arm
     with pytest.raises(UserError, match="'robot0_joint_pos'"):
         adapter.infer_actions({k: v for k, v in env.raw().items() if k != "robot0_joint_pos"}, prompt, 32)
+
+    mapped, _ = observation(env.reset(0), 32, 0)
+    assert np.array_equal(mapped.agent_rgb, env.sim.render(32)[0])  # upright, as our LIBERO env renders it
 
     # reset ends that episode with one result and the next call starts a new harness episode
     run_episode(adapter, env, prompt, seed=1, max_steps=20, stop_when_finished=False)

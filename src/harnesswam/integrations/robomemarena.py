@@ -17,7 +17,7 @@ after every step and the harness sees every observation (a longer chunk would hi
 from its progress model, stall detection and recovery). Once the harness has finished, each call returns a hold
 (a zero delta, the gripper as last commanded). Recovery's `drive_to` cannot use joint control inside someone else's
 runner (its controller is OSC_POSE): it drives the end effector back to the pose observed when the arm was at the
-target joints (null-space posture aside), in OSC steps.
+target joints (null-space posture aside), in OSC steps, up and across before down.
 
 ``reset()`` (the runner calls it before every episode) and ``close()`` end any running harness episode; the next
 ``infer_actions`` starts a fresh one whose instruction is that call's ``prompt``. A different ``prompt`` mid-episode
@@ -136,20 +136,29 @@ class LiberoForwardingEnv(ForwardingEnv):
 
     def drive_to(self, target: EmbodimentState, max_steps: int) -> Observation:
         """OSC steps toward the end-effector pose observed when the arm was nearest `target`'s joints (the gripper
-        opened or closed as target.u says) until within DRIVE_TOL_POS / DRIVE_TOL_ROT, or `max_steps` steps."""
+        opened or closed as target.u says): up to the higher of the two heights first, across, then down (a straight
+        line from a stalled grasp would sweep through whatever stands between), until within DRIVE_TOL_POS /
+        DRIVE_TOL_ROT of the pose, or `max_steps` steps in all."""
         from harnesswam.envs.libero.executor import _rotvec
 
         episode: _Episode = self._session  # type: ignore[assignment]
         goal_pos, goal_rot = episode.pose_near(np.asarray(target.q, dtype=np.float64))
-        grip = -1.0 if target.u >= 0.5 else 1.0
-        for k in range(max(0, int(max_steps))):
-            pos, rot = episode.pose
-            dp, dr = goal_pos - pos, _rotvec(goal_rot @ rot.T)
-            gripped = (self._obs.u >= 0.5) == (grip < 0) or k >= GRIPPER_STEPS
-            if np.linalg.norm(dp) < DRIVE_TOL_POS and np.linalg.norm(dr) < DRIVE_TOL_ROT and gripped:
-                break
-            move = np.concatenate([np.clip(dp / POS_SCALE, -1, 1), np.clip(dr / ROT_SCALE, -1, 1), [grip]])
-            self.step(move)
+        start = episode.pose[0]
+        z = max(start[2], goal_pos[2])
+        waypoints = [np.array([start[0], start[1], z]), np.array([goal_pos[0], goal_pos[1], z]), goal_pos]
+        grip, k = (-1.0 if target.u >= 0.5 else 1.0), 0
+        for i, way in enumerate(waypoints):
+            last = i == len(waypoints) - 1
+            while k < max(0, int(max_steps)):
+                pos, rot = episode.pose
+                dp, dr = way - pos, _rotvec(goal_rot @ rot.T)
+                gripped = (self._obs.u >= 0.5) == (grip < 0) or k >= GRIPPER_STEPS
+                tol = DRIVE_TOL_POS if last else 4 * DRIVE_TOL_POS
+                if np.linalg.norm(dp) < tol and (not last or (np.linalg.norm(dr) < DRIVE_TOL_ROT and gripped)):
+                    break
+                move = np.concatenate([np.clip(dp / POS_SCALE, -1, 1), np.clip(dr / ROT_SCALE, -1, 1), [grip]])
+                self.step(move)
+                k += 1
         return self._obs
 
 
@@ -426,7 +435,8 @@ class HarnessPolicyAdapter(_base()):  # type: ignore[misc]
 
             vlm = {"model": self.vlm.model, "base_url": public_url(self.vlm.base_url), "vision": self.vlm.vision}
         wam = getattr(self.wam, "url", None) or type(self.wam).__name__
-        return {"protocol": "robomemarena", "vlm": vlm, "perceiver": type(self.perceiver).__name__,
+        perceiver = type(self.perceiver).__name__ if self.perceiver is not None else None
+        return {"protocol": "robomemarena", "vlm": vlm, "perceiver": perceiver,
                 "wam": wam, "progress": type(self.progress).__name__, "step_budget": self.step_budget}  # fmt: skip
 
     def _record(self, result: EpisodeResult | None) -> None:
