@@ -85,7 +85,7 @@ $(LIBERO_VENV)/.deps: pyproject.toml
 	touch $@
 
 test-libero: $(LIBERO_VENV)/.deps
-	$(LIBERO_VENV)/bin/python -m pytest -q -p no:cacheprovider -m libero tests/envs/libero
+	$(LIBERO_VENV)/bin/python -m pytest -q -p no:cacheprovider -m libero tests/envs/libero tests/wam/test_robomemarena.py
 
 lint: $(VENV)/.test-deps
 	$(PY) -m ruff check src tests benchmarks tools
