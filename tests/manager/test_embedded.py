@@ -96,6 +96,29 @@ def test_a_replan_gets_fresh_ids_and_a_failed_projection_of_the_same_plan_is_ref
     assert isinstance(refusal, Refusal) and "out of reach" in refusal.reason
 
 
+def test_a_revised_plan_carries_again_only_what_is_not_at_its_target_yet() -> None:
+    manager = TaskManager(EmbeddedReasoner(Frames({})))
+    state = state_with_scene("put the red cube and the blue cube in the bin")
+    state.belief.apply(
+        BeliefDelta.from_reports([_seen("blue_cube", "type", v="object"), _seen("blue_cube", "on", "table")], 0)
+    )
+    first = manager.plan(state)
+    assert [n["args"]["object"] for n in first["nodes"]] == ["red_cube", "blue_cube"]
+    compiled = compile_plan(first, state.scene())
+    assert isinstance(compiled, CompiledPlan)
+    state.adopt(compiled)
+    # the red cube went in; the blue one was dropped on the table on its way: the revision carries only the blue one
+    state.belief.apply(
+        BeliefDelta.from_reports(
+            [_seen("red_cube", "in", "bin", kf="kf9"), _seen("red_cube", "on", "table", v=False, kf="kf9")], 9
+        )
+    )
+    revised = manager.plan(state)
+    assert [(n["op"], n["args"]["object"]) for n in revised["nodes"]] == [("put", "blue_cube")]
+    goals = manager.reasoner.reader(state.instruction).goals(state.belief)
+    assert {(g.subject, g.place) for g in goals} == {("red_cube", "bin"), ("blue_cube", "bin")}  # both still checked
+
+
 def _context(state: TaskState, step: int, node: str) -> DecisionContext:
     summary = ProgressSummary((0.9, 0.9), (0.9, 0.9), 60)
     event = Event(EventKind.LIKELY_COMPLETE, 60, node)

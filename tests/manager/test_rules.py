@@ -330,3 +330,32 @@ def test_nonempty_drawers_needs_every_drawer_seen() -> None:
     assert nonempty_drawers(state.belief) is None
     state.belief.apply(BeliefDelta.from_reports([_obs("bottom_drawer", "open", v=True)], 6))
     assert nonempty_drawers(state.belief) == 1
+
+
+REVISE: list[tuple[str, dict[str, Any], dict[str, Any], bool]] = [
+    # the object a place carries is gone from the gripper: a retry would carry nothing, so the suffix is re-planned
+    ("place, dropped on the table", {"node": "place", "event": EventKind.REGRESSION},
+     {"objects": {"red_cube": ("table", 0.9, (40, 80))}}, True),
+    ("place, released beside the target", {"node": "place", "event": EventKind.STALL},
+     {"objects": {"red_cube": ("table", 0.9, (40, 80))}}, True),
+    # still in the gripper, or a pick that missed: the same node is retried from its start state
+    ("place, still held", {"node": "place", "event": EventKind.STALL}, {"holding": "red_cube", "objects": HELD}, False),
+    ("pick, gripper empty", {"node": "pick", "event": EventKind.STALL},
+     {"objects": {"red_cube": ("top_drawer", 0.9, (40, 80))}}, False),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "ctx", "seen", "revise"), REVISE, ids=[c[0] for c in REVISE])
+def test_a_recovery_revises_the_plan_when_the_carried_object_is_gone(
+    name: str, ctx: dict[str, Any], seen: dict[str, Any], revise: bool
+) -> None:
+    decision = decide(context(progress=FLAT, **ctx), percept(**seen), KF)
+    assert decision.decision is D.RECOVER, decision.reason
+    assert decision.revise is revise, decision.reason
+    assert ("no longer in the gripper" in decision.reason) is revise
+
+
+def test_an_unclear_gripper_does_not_revise() -> None:
+    seen = percept(hconf=0.3, objects={"red_cube": ("table", 0.9, (40, 80))})
+    decision = decide(context("place", EventKind.STALL, progress=FLAT), seen, KF)
+    assert decision.decision is D.RECOVER and not decision.revise, decision.reason

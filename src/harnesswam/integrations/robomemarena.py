@@ -52,6 +52,7 @@ STOP_TIMEOUT_S = 30.0  # seconds a stopped harness thread may take to unwind bef
 N_JOINTS, MAX_FINGER_GAP = 7, 0.08  # as envs/libero/core.py: the Panda's arm joints, m between open fingers
 POS_SCALE, ROT_SCALE = 0.05, 0.5  # LIBERO's OSC_POSE: m and rad per step at a full command of 1
 DRIVE_TOL_POS, DRIVE_TOL_ROT, GRIPPER_STEPS = 0.005, 0.03, 15  # drive_to stops within 5 mm and 0.03 rad
+EMPTY_OPENING = 0.1  # fingers commanded closed and still this far apart hold something (shut on nothing: ~0)
 # the raw observation's keys (LIBERO's OffScreenRenderEnv); each view also under the alias RoboMemArena reads
 AGENT_KEYS = ("agentview_image", "agentview_rgb")
 WRIST_KEYS = ("robot0_eye_in_hand_image", "wrist_image")
@@ -136,9 +137,11 @@ class LiberoForwardingEnv(ForwardingEnv):
 
     def drive_to(self, target: EmbodimentState, max_steps: int) -> Observation:
         """OSC steps toward the end-effector pose observed when the arm was nearest `target`'s joints (the gripper
-        opened or closed as target.u says): up to the higher of the two heights first, across, then down (a straight
-        line from a stalled grasp would sweep through whatever stands between), until within DRIVE_TOL_POS /
-        DRIVE_TOL_ROT of the pose, or `max_steps` steps in all."""
+        opened or closed as target.u says, kept closed on a held object: `envs.libero.core.drive_grip`): up to the
+        higher of the two heights first, across, then down (a straight line from a stalled grasp would sweep through
+        whatever stands between), until within DRIVE_TOL_POS / DRIVE_TOL_ROT of the pose, or `max_steps` steps in
+        all."""
+        from harnesswam.envs.libero.core import drive_grip
         from harnesswam.envs.libero.executor import _rotvec
 
         episode: _Episode = self._session  # type: ignore[assignment]
@@ -146,7 +149,9 @@ class LiberoForwardingEnv(ForwardingEnv):
         start = episode.pose[0]
         z = max(start[2], goal_pos[2])
         waypoints = [np.array([start[0], start[1], z]), np.array([goal_pos[0], goal_pos[1], z]), goal_pos]
-        grip, k = (-1.0 if target.u >= 0.5 else 1.0), 0
+        # Held now: the gripper last commanded closed with the fingers stopped apart (on an object, not shut).
+        holding = episode.grip > 0 and self._obs.u >= EMPTY_OPENING
+        grip, k = drive_grip(target.u, holding), 0
         for i, way in enumerate(waypoints):
             last = i == len(waypoints) - 1
             while k < max(0, int(max_steps)):

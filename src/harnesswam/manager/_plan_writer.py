@@ -119,8 +119,16 @@ class PlanWriter:
         return "?first_found"
 
     def move(self, obj: str, target: str) -> None:
-        """Move `obj` to `target`: from a drawer with fetch (and close it), into a drawer with stow."""
+        """Move `obj` to `target`: from a drawer with fetch (and close it), into a drawer with stow. In a revised plan
+        (a prefix), nothing when the belief or the plan so far already has it there: a plan revised after a drop must
+        not carry again what was placed before it (the goal still names it). The first plan is the instruction's
+        whole decomposition, as written."""
         src = self.place.get(obj)
+        if self.prefix and src == target and not obj.startswith("?"):
+            self.origin.setdefault(obj, src)
+            self.moved.append(obj)
+            self.it = obj
+            return
         if src is None and not obj.startswith("?") and self.explored:
             name = f"drawer_of_{obj}"
             src = self.variable(name, "drawer", f"the drawer the {obj.replace('_', ' ')} was seen in")

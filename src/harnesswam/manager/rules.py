@@ -14,7 +14,10 @@ task graph, memory and a fresh `Percept` (paper eq. task_manager_decision, witho
    object not at the target after a place): recover while the node has retries left, else terminate. An effect
    not achieved yet is a failure only once the skill is over (a completion, stall or spent budget) or when the
    percept shows it can no longer come about (`EffectCheck.decisive`: a placed object dropped somewhere else, a
-   pick holding another object); at a regression or a periodic call before that, the skill goes on.
+   pick holding another object); at a regression or a periodic call before that, the skill goes on. When the node
+   needs an object in the gripper (`holding(X)` in its precondition: place, pour, insert, stack) and the gripper
+   no longer holds it, the recovery asks for a revision: a retry would carry nothing, so the suffix is re-planned
+   (picking the object up again) after the arm is back at the skill's start.
 6. Ambiguous evidence (low confidence, a drawer mid-motion, the object not visible): observe; on a spent node
    budget recover (or terminate when no retry is left).
 
@@ -225,6 +228,22 @@ def _precondition_moved(node: Node, graph: TaskGraph, percept: Percept, kf: str,
     return None
 
 
+def _held_object_lost(node: Node, graph: TaskGraph, percept: Percept, cfg: RuleConfig) -> str | None:
+    """The object the node's precondition says is in the gripper (`holding(X)`: place, pour, insert, stack) when
+    the percept shows, confidently, that the gripper no longer holds it (dropped on the way, or released beside the
+    target); else None."""
+    prim = ontology().primitive(node.op)
+    if prim is None or percept.holding_confidence < cfg.min_confidence:
+        return None
+    args = graph.resolved_args(node)
+    for lit in prim.pre:
+        if lit.predicate == "holding" and not lit.negated:
+            obj = lit.substitute(args).args[0]
+            if percept.holding != obj:
+                return obj
+    return None
+
+
 def decide(context: DecisionContext, percept: Percept, keyframe: str, cfg: RuleConfig | None = None) -> Decision:
     """The decision at `context.event` (see the module docstring)."""
     cfg = cfg or RuleConfig()
@@ -262,6 +281,10 @@ def decide(context: DecisionContext, percept: Percept, keyframe: str, cfg: RuleC
             why = f"{node_id} failed after {execution.attempt} attempt(s) ({result.reason}); no feasible plan remains"
             return Decision(Outcome.FAILURE, DecisionKind.TERMINATE, result.facts, reason=why)
         why = f"{node_id} failed: {result.reason}" + ("; node budget spent" if spent else "")
+        lost = _held_object_lost(node, graph, percept, cfg)
+        if lost is not None:  # a retry of this node cannot succeed: recover, then re-plan the suffix
+            why += f"; {lost} is no longer in the gripper, so a retry of {node.op} cannot succeed: re-planning"
+            return Decision(Outcome.FAILURE, DecisionKind.RECOVER, result.facts, revise=True, reason=why)
         return Decision(Outcome.FAILURE, DecisionKind.RECOVER, result.facts, reason=why)
     return Decision(Outcome.UNCERTAIN, DecisionKind.OBSERVE, result.facts, reason=f"ambiguous: {result.reason}")
 

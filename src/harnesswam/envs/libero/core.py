@@ -33,10 +33,17 @@ N_JOINTS = 7
 SETTLE_STEPS = 20
 MAX_FINGER_GAP = 0.08  # m between the Panda's fingers when open
 DRIVE_TOLERANCE = 0.01  # rad: drive_to stops when every joint is this close
+HELD_OPENING = 0.95  # drive_to: below this opening, fingers holding an object stay closed (fully open is 0.98-1)
 GRIPPER_STEPS = 15  # drive_to gives the fingers this many steps to reach the target's opening
 JOINT_STEP = 0.05  # rad per step of LIBERO's JOINT_POSITION controller at full command
 CAMERAS = ("agentview", "robot0_eye_in_hand")
 MAX_IMAGE_SIZE = 1024
+
+
+def drive_grip(target_u: float, holding: bool) -> float:
+    """The gripper command (-1 open, +1 closed) that restores a checkpoint's opening `target_u`: closed below 0.5,
+    and closed below HELD_OPENING while the fingers hold an object now (`drive_to`'s docstring says why)."""
+    return 1.0 if target_u < 0.5 or (target_u < HELD_OPENING and holding) else -1.0
 
 
 def _controller(kind: str) -> dict[str, Any]:
@@ -195,12 +202,17 @@ class LiberoSim:
 
     def drive_to(self, target: EmbodimentState, max_steps: int) -> Observation:
         """Joint-position control toward `target` (arm joints, then the gripper open or closed as target.u says)
-        until every joint is within DRIVE_TOLERANCE or `max_steps` steps; the scene is untouched."""
+        until every joint is within DRIVE_TOLERANCE or `max_steps` steps; the scene is untouched.
+
+        LIBERO's gripper is commanded open or closed, not to an opening: fingers closed on an object stop part-way
+        (u 0.5-0.85 on LIBERO-10's cans and boxes), so a target's u below HELD_OPENING while the fingers hold an
+        object now means they were closed on it at the checkpoint, and they stay closed (opening them dropped the
+        object the skill had in hand)."""
         self._require_episode()
         goal = np.asarray(target.q, dtype=np.float64)
         if goal.shape != (N_JOINTS,) or not np.all(np.isfinite(goal)):
             raise ValueError(f"drive_to: a LIBERO target has {N_JOINTS} finite joints, got {target.q}")
-        grip = -1.0 if target.u >= 0.5 else 1.0
+        grip = drive_grip(target.u, self.held() is not None)
         self._use_controller("JOINT_POSITION")
         try:
             for k in range(max(0, int(max_steps))):
