@@ -87,6 +87,22 @@ def test_drive_to_returns_the_arm_and_leaves_the_scene(episode) -> None:
     episode.env.step(np.zeros(7))  # back on LIBERO's 7-d OSC action space
 
 
+def test_drive_to_keeps_a_held_object_in_the_fingers(episode) -> None:
+    # a place's recovery: the checkpoint is the arm holding the soup (fingers stopped part-way on it, u < 0.95)
+    obs = episode.env.reset(1)
+    wam = LiberoScriptedExecutor(episode.privileged, failures=FailureConfig.off())
+    obs = _run_skill(episode, wam, "pick up the alphabet soup", obs)
+    assert wam.status.phase == "done" and episode.privileged.held() == "alphabet_soup"
+    saved = episode.env.embodiment_state()
+    assert 0.5 <= saved.u < 0.95  # a closed gripper, but not shut: the old rule (open when u >= 0.5) dropped it here
+    for _ in range(25):
+        obs = episode.env.step(np.array([0.3, -0.3, 0.3, 0, 0, 0, 1.0]))
+    obs = episode.env.drive_to(saved, 300)
+    assert np.max(np.abs(obs.q - np.array(saved.q))) < 0.02
+    assert episode.privileged.held() == "alphabet_soup" and abs(obs.u - saved.u) < 0.05
+    episode.env.step(np.zeros(7))
+
+
 def test_the_judge_names_the_goal_and_starts_false(episode) -> None:
     episode.env.reset(0)
     assert episode.judge.stage_names() == ("in(alphabet_soup, basket)", "in(tomato_sauce, basket)")
