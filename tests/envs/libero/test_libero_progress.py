@@ -225,7 +225,8 @@ def test_close_and_open_score_the_travel_of_the_drawer(drawers) -> None:
     assert first.progress == pytest.approx(0.0, abs=1e-6) and first.completion == 0.0
     _set_joint(drawers, bottom, q0 / 2)
     half = close.push(drawers.env.observe())
-    assert half.progress == pytest.approx(0.5, abs=0.01) and half.completion == 0.0
+    # half the travel with the hand still where it was: half of the travel's half (the approach is the other half)
+    assert half.progress == pytest.approx(0.25, abs=0.01) and half.completion == 0.0
     _set_joint(drawers, bottom, 0.002)  # LIBERO's close: above 0.0, strictly
     shut = close.push(drawers.env.observe())
     assert (shut.progress, shut.completion) == (1.0, 1.0)

@@ -21,7 +21,10 @@ the detector reports a stall. The references are taken at `reset`; each `push` r
   ``on X T``; the executor's), then 0.9 while X is still held, 1.0 once released; c = the predicate holds and
   nothing is held.
 - close T / open T: p = the fraction of the articulation's travel from its position at reset to the near end of
-  LIBERO's closed (open) range, the mean over its joints; c = LIBERO's ``close`` (``open``) predicate holds.
+  LIBERO's closed (open) range, the mean over its joints; for a drawer, half of p is the hand's approach to its
+  handle (the grip site's distance to it, against the distance at reset) and half that travel, so the approach
+  over the cabinet is progress too (with travel alone p stayed 0 for the 80 steps of it and the stall detector
+  ended every close); p = 1 and c = 1 once LIBERO's ``close`` (``open``) predicate holds.
 - go_home: p = 1; c = the gripper open (u >= 0.9) and nothing held.
 
 "Held" is `LiberoPrivileged.held()` (both finger pads touching the object, robosuite's grasp check).
@@ -210,13 +213,23 @@ class LiberoOracleProgress:
         q0 = np.array([data.qpos[a] for a in addrs])
         goal = np.clip(q0, lo, hi)  # the nearest end of the range
         literal = (op, name)
+        slide = self._world.slide(entity.region) if entity.region else None  # a drawer: the hand goes to its handle
+
+        def reach() -> float:
+            assert slide is not None
+            return float(np.linalg.norm(self._world.grip_pose()[0] - slide.handle()))
+
+        r0 = max(reach(), MIN_REFERENCE) if slide is not None else 0.0
 
         def signal() -> tuple[float, float]:
             q = np.array([data.qpos[a] for a in addrs])
             travel = goal - q0
             done = np.abs(travel) < 1e-9
-            fraction = np.where(done, 1.0, (q - q0) / np.where(done, 1.0, travel))
-            return float(np.mean(np.clip(fraction, 0.0, 1.0))), float(self._p.predicate(literal))
+            fraction = float(np.mean(np.clip(np.where(done, 1.0, (q - q0) / np.where(done, 1.0, travel)), 0.0, 1.0)))
+            achieved = self._p.predicate(literal)
+            if slide is not None and not achieved:  # the approach to the handle first, then the travel
+                fraction = 0.5 * _approach(reach(), r0) + 0.5 * fraction
+            return (1.0 if achieved else fraction), float(achieved)
 
         return signal
 
