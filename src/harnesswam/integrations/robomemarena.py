@@ -52,7 +52,7 @@ STOP_TIMEOUT_S = 30.0  # seconds a stopped harness thread may take to unwind bef
 N_JOINTS, MAX_FINGER_GAP = 7, 0.08  # as envs/libero/core.py: the Panda's arm joints, m between open fingers
 POS_SCALE, ROT_SCALE = 0.05, 0.5  # LIBERO's OSC_POSE: m and rad per step at a full command of 1
 DRIVE_TOL_POS, DRIVE_TOL_ROT, GRIPPER_STEPS = 0.005, 0.03, 15  # drive_to stops within 5 mm and 0.03 rad
-EMPTY_OPENING = 0.1  # fingers commanded closed and still this far apart hold something (shut on nothing: ~0)
+EMPTY_OPENING = 0.1  # fingers commanded closed and still this far apart are on something (shut on nothing: ~0)
 # the raw observation's keys (LIBERO's OffScreenRenderEnv); each view also under the alias RoboMemArena reads
 AGENT_KEYS = ("agentview_image", "agentview_rgb")
 WRIST_KEYS = ("robot0_eye_in_hand_image", "wrist_image")
@@ -145,12 +145,12 @@ class LiberoForwardingEnv(ForwardingEnv):
         from harnesswam.envs.libero.executor import _rotvec
 
         episode: _Episode = self._session  # type: ignore[assignment]
-        goal_pos, goal_rot = episode.pose_near(np.asarray(target.q, dtype=np.float64))
+        goal_pos, goal_rot, grip_then = episode.pose_near(np.asarray(target.q, dtype=np.float64))
         start = episode.pose[0]
         z = max(start[2], goal_pos[2])
         waypoints = [np.array([start[0], start[1], z]), np.array([goal_pos[0], goal_pos[1], z]), goal_pos]
-        # Held now: the gripper last commanded closed with the fingers stopped apart (on an object, not shut).
-        holding = episode.grip > 0 and self._obs.u >= EMPTY_OPENING
+        # The fingers were closed on something at the checkpoint (commanded closed, stopped apart) and still are.
+        holding = grip_then > 0 and episode.grip > 0 and self._obs.u >= EMPTY_OPENING
         grip, k = drive_grip(target.u, holding), 0
         for i, way in enumerate(waypoints):
             last = i == len(waypoints) - 1
@@ -186,7 +186,8 @@ class _Episode:
         self.sent = 0  # the harness's actions handed to the runner (holds not counted)
         self.grip = -1.0  # the last gripper command handed out
         self.pose: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.eye(3))
-        self._poses: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (q, position, rotation) per observation
+        # (q, position, rotation, the gripper command that observation was taken under) per observation
+        self._poses: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] = []
         self.t0 = time.perf_counter()
 
     # ----- the runner's side ------------------------------------------------------------------------------------
@@ -194,7 +195,7 @@ class _Episode:
         if self._ended is not None:
             raise WAMProtocolError(f"the episode is over ({self._ended})")
         self.pose = pose
-        self._poses.append((np.asarray(obs.q), *pose))
+        self._poses.append((np.asarray(obs.q), *pose, self.grip))
         if self._thread is None:
             env, wam, self.harness = self.adapter._build(self, obs)
             self._thread = threading.Thread(target=self._run, args=(env, wam, obs), daemon=True,
@@ -220,12 +221,13 @@ class _Episode:
     def finished(self) -> bool:
         return self._thread is not None and not self._thread.is_alive() and self._actions.empty()
 
-    def pose_near(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The end-effector pose observed when the arm's joints were nearest `q` this episode."""
+    def pose_near(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """The end-effector pose observed when the arm's joints were nearest `q` this episode, and the gripper
+        command in effect then."""
         if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
             raise ValueError(f"drive_to: a LIBERO target has {N_JOINTS} finite joints, got {q.tolist()}")
-        _, pos, rot = min(self._poses, key=lambda p: float(np.max(np.abs(p[0] - q))))
-        return pos, rot
+        _, pos, rot, grip = min(self._poses, key=lambda p: float(np.max(np.abs(p[0] - q))))
+        return pos, rot, grip
 
     def stop(self, reason: str) -> None:
         if self._ended is None:
