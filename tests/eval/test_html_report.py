@@ -218,3 +218,13 @@ def test_eval_report_rebuilds_the_tables_and_the_page(evaluation, tmp_path: Path
 def test_seed_ranges() -> None:
     assert seed_ranges([10_002, 10_000, 10_001, 10_005]) == "10000-10002, 10005"
     assert seed_ranges([7]) == "7" and seed_ranges(None) == "none recorded" and seed_ranges([]) == "none recorded"
+
+
+def test_a_progress_signal_that_is_no_estimator_records_no_checkpoint() -> None:
+    # LIBERO's labelled oracle progress: the manifest names the signal, not the tabletop checkpoint it never loads
+    plan = specs(["libero/libero_10-3"], [10_000], ["harnesswam"])
+    config = manifest.resolved_config(plan, EpisodeOptions(), None, None, "oracle-progress")
+    assert config["progress_checkpoint"] is None and config["progress_signal"] == "oracle-progress"
+    page = evaluation_html([], {}, {"format": manifest.FORMAT, "config": config})
+    assert "oracle-progress (no estimator, no checkpoint)" in page and "tabletop.pt" not in page
+    assert "progress_signal" not in manifest.resolved_config(plan, EpisodeOptions(), None, None)

@@ -146,7 +146,9 @@ def eval_command(
             raise UserError("no progress estimator is trained on LIBERO; LIBERO episodes use the labelled oracle "
                             "progress signal: drop --progress-ckpt")  # fmt: skip
         checkpoint, training_seeds = None, None
+        from harnesswam.envs.libero.progress import ORACLE_PROGRESS_LABEL as progress_signal
     else:
+        progress_signal = None
         checkpoint, training_seeds = progress_checkpoint(progress_ckpt)
         check_seeds(sorted(set(seeds) | set(ablation_seeds)), training_seeds)
     plan = specs(task_ids, seeds, chosen) + [s for s in specs(task_ids, ablation_seeds, [], chosen_ablations)]
@@ -165,7 +167,7 @@ def eval_command(
     if remote is not None:  # a server that is not up is one line, before the manifest and any episode
         check_reachable(remote)
 
-    config = manifest.resolved_config(plan, options, checkpoint, training_seeds)
+    config = manifest.resolved_config(plan, options, checkpoint, training_seeds, progress_signal)
     run = {"executor": executor.value, "workers": workers, "ray_address": ray_address}
     started = manifest.start(path, config, run, resume=resume)
     results = evaluate(plan, options, path, executor=executor.value, workers=workers,

@@ -44,7 +44,7 @@ table.rates th.fam{border-left:2px solid #fff}table.eps td.n{text-align:right;fo
 .charts{display:grid;grid-template-columns:repeat(auto-fill,minmax(580px,1fr));gap:12px}
 .chart h3{font-size:14px;margin:0 0 4px}svg{width:100%;height:auto;display:block}
 .b-sr_task{fill:#1565c0}.b-sr_sub{fill:#90caf9}.err{stroke:#1d2330;stroke-width:1.3}.grid{stroke:#e3e6eb}
-.axis{stroke:#9aa3b2}.tick{font-size:11px;fill:#5b6475}.lbl{font-size:12px;fill:#1d2330}.nn{font-size:11px;fill:#5b6475}
+.axis{stroke:#9aa3b2}.tick{font-size:11px;fill:#5b6475}.lbl{font-size:12px;fill:#1d2330}.tag{font-size:10px;fill:#5b6475}.nn{font-size:11px;fill:#5b6475}
 .legend span{display:inline-block;margin-right:14px;font-size:12px}
 .sw{display:inline-block;width:12px;height:10px;margin-right:4px;border-radius:2px;vertical-align:-1px}
 .kv{display:grid;grid-template-columns:290px 1fr;gap:2px 12px;font-size:13px}.kv b{color:#4a5262;font-weight:600}
@@ -218,9 +218,15 @@ def bar_chart(rows: Sequence[tuple[Table, int]], family: str) -> str:
     for k, (table, i) in enumerate(rows):
         row: Row = table.rows[i]
         y = top + k * group
-        label = row.label if len(row.label) <= 40 else row.label[:39] + "…"
-        out.append(f'<text class="lbl" x="{left - 8}" y="{y + group / 2}" text-anchor="end" dominant-baseline="middle">'
+        main, _, tags = row.label.partition(" [")  # a labelled row: its labels on a second, smaller line
+        label = main if len(main) <= 40 else main[:39] + "…"
+        ly = y + group / 2 - (6 if tags else 0)
+        out.append(f'<text class="lbl" x="{left - 8}" y="{ly}" text-anchor="end" dominant-baseline="middle">'
                    f"<title>{escape(row.label)}</title>{escape(label)}</text>")  # fmt: skip
+        if tags:
+            tag = "[" + tags if len(tags) <= 44 else "[" + tags[:43] + "…"
+            out.append(f'<text class="tag" x="{left - 8}" y="{ly + 13}" text-anchor="end" dominant-baseline="middle">'
+                       f"{escape(tag)}</text>")  # fmt: skip
         for j, (metric, name, _) in enumerate(METRICS):
             rate = table.cells[(i, family, metric)]
             by = y + 5 + j * (bar + 2)
@@ -285,9 +291,15 @@ def _manifest(manifest: Mapping[str, Any] | None) -> str:
         ("ablations", ", ".join(map(str, config.get("ablations") or ())) or "none"),
         *((f"seeds of {g}", f"{seed_ranges(s)} ({len(s)})") for g, s in (config.get("seeds") or {}).items()),
         *((f"episode option {k}", v) for k, v in (config.get("episode") or {}).items()),
-        ("progress checkpoint", checkpoint.get("path")),
-        ("its sha256", checkpoint.get("sha256")),
-        ("its training seeds", seed_ranges(checkpoint.get("training_seeds"))),
+        *(
+            [("progress signal", f"{config['progress_signal']} (no estimator, no checkpoint)")]
+            if config.get("progress_signal")
+            else [
+                ("progress checkpoint", checkpoint.get("path")),
+                ("its sha256", checkpoint.get("sha256")),
+                ("its training seeds", seed_ranges(checkpoint.get("training_seeds"))),
+            ]
+        ),
         *((f"run: {k}", v) for k, v in run.items()),
     ]
     for k, resume in enumerate(manifest.get("resumes") or (), 1):

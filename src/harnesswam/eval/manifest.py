@@ -37,10 +37,15 @@ _NOT_OPTIONS = ("trace_dir", "monitors")  # EpisodeOptions fields that say where
 
 
 def resolved_config(
-    specs: Sequence[Any], options: Any, checkpoint: Path | None, training_seeds: Sequence[int] | None
+    specs: Sequence[Any],
+    options: Any,
+    checkpoint: Path | None,
+    training_seeds: Sequence[int] | None,
+    progress_signal: str | None = None,
 ) -> dict[str, Any]:
     """The `config` of an evaluation of `specs` (`eval.episodes.EpisodeSpec`s) under `options` (`EpisodeOptions`):
-    JSON values only, so that a stored manifest compares equal to a freshly resolved one."""
+    JSON values only, so that a stored manifest compares equal to a freshly resolved one. `progress_signal` names a
+    progress signal that is no estimator (LIBERO's labelled oracle progress): no checkpoint is recorded then."""
     tasks: list[str] = []
     seeds: dict[str, list[int]] = {}
     methods: list[str] = []
@@ -64,7 +69,11 @@ def resolved_config(
         "rollouts": {group: len(values) for group, values in seeds.items()},
         "seeds": seeds,
         "episode": episode,
-        "progress_checkpoint": _checkpoint(checkpoint, training_seeds),
+        **(
+            {"progress_checkpoint": None, "progress_signal": progress_signal}
+            if progress_signal is not None
+            else {"progress_checkpoint": _checkpoint(checkpoint, training_seeds)}
+        ),
     }
 
 
