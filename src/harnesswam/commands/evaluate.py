@@ -9,6 +9,22 @@ from typing import Annotated
 
 import typer
 
+from harnesswam.commands._vlm_options import (
+    DEFAULT_KEY_ENV,
+    DEFAULT_MAX_RETRIES,
+    DEFAULT_TEMPERATURE,
+    DEFAULT_TIMEOUT_S,
+    ReasonerKind,
+    ReasonerOption,
+    VLMApiKeyEnv,
+    VLMBaseUrl,
+    VLMMaxRetries,
+    VLMModel,
+    VLMTemperature,
+    VLMTextOnly,
+    VLMTimeout,
+    reasoner_vlm_config,
+)
 from harnesswam.commands._wam_options import (
     DEFAULT_PROTOCOL,
     DEFAULT_WAM_TIMEOUT_S,
@@ -26,6 +42,7 @@ DEFAULT_SEED_START = 10_000  # evaluation seeds: past every seed the shipped est
 # documented held-out sets (1000-1023, 3000-3033, 6000-6005) used
 DEFAULT_METHODS = "harnesswam,static-plan,whole-task,oracle-upper-bound"
 LIBERO_METHODS = "harnesswam,static-plan,whole-task"  # the oracle upper bound is the tabletop suite's
+VLM_METHODS = "harnesswam,static-plan"  # with --reasoner vlm: the methods that ask a Task Manager
 
 
 class Executor(enum.StrEnum):
@@ -68,7 +85,9 @@ def eval_command(
     methods: Annotated[
         str | None,
         typer.Option(
-            "--methods", help=f"Comma-separated methods (default: {DEFAULT_METHODS}; LIBERO: {LIBERO_METHODS})."
+            "--methods",
+            help=f"Comma-separated methods (default: {DEFAULT_METHODS}; LIBERO: {LIBERO_METHODS}; with --reasoner vlm: "
+            f"{VLM_METHODS}).",
         ),
     ] = None,
     ablations: Annotated[
@@ -97,6 +116,14 @@ def eval_command(
     failures: Annotated[
         str, typer.Option("--failures", help="The executor's failures: default, off, or SCALE times the default rates.")
     ] = "default",
+    reasoner: ReasonerOption = ReasonerKind.EMBEDDED,
+    base_url: VLMBaseUrl = None,  # type: ignore[assignment]
+    model: VLMModel = None,  # type: ignore[assignment]
+    api_key_env: VLMApiKeyEnv = DEFAULT_KEY_ENV,
+    timeout: VLMTimeout = DEFAULT_TIMEOUT_S,
+    temperature: VLMTemperature = DEFAULT_TEMPERATURE,
+    max_retries: VLMMaxRetries = DEFAULT_MAX_RETRIES,
+    text_only: VLMTextOnly = False,
     wam: WAMOption = "scripted",
     wam_protocol: WAMProtocol = DEFAULT_PROTOCOL,
     wam_keys: WAMKeys = None,
@@ -107,7 +134,7 @@ def eval_command(
     from harnesswam.commands.run import failure_option, progress_checkpoint
     from harnesswam.commands.sim import _check_image_size, _check_seed, select_tasks
     from harnesswam.data.paths import check_output_path
-    from harnesswam.eval.episodes import EpisodeOptions, is_libero, specs
+    from harnesswam.eval.episodes import EpisodeOptions, check_pair, is_libero, specs
     from harnesswam.eval.runner import check_listening, check_ray_address, check_seeds, evaluate
     from harnesswam.manager.reasoners.base import ORACLE_METHOD
     from harnesswam.runtime.baselines import METHODS
@@ -128,7 +155,8 @@ def eval_command(
     _check_seed(seed_start, max(rollouts, ablation_rollouts))
     _check_image_size(image_size)
     _check_image_size(view_size, "--view-size")
-    default = LIBERO_METHODS if libero else DEFAULT_METHODS
+    vlm = reasoner_vlm_config(reasoner, base_url, model, api_key_env, timeout, temperature, text_only, max_retries)
+    default = VLM_METHODS if vlm is not None else LIBERO_METHODS if libero else DEFAULT_METHODS
     chosen = _names(default if methods is None else methods, METHODS, "--methods")
     if libero and ORACLE_METHOD in chosen:
         raise UserError(f"the oracle upper bound is for the tabletop suite only; LIBERO's methods: {LIBERO_METHODS}")
@@ -157,9 +185,20 @@ def eval_command(
         view_size=view_size,
         failures=enabled,
         failure_scale=scale,
+        reasoner=reasoner.value,
+        vlm=vlm,
         progress_checkpoint=checkpoint,
         wam=remote,
     )
+    for spec in {(s.method, s.ablation): s for s in plan}.values():  # a reasoner a method would not use: refused
+        try:
+            check_pair(spec, options)
+        except UserError as exc:
+            raise UserError(f"{exc} (or leave {spec.method} out of --methods: the VLM serves {VLM_METHODS})") from None
+    if vlm is not None:  # each worker builds its own client: a missing one is one line now, not an error per episode
+        from harnesswam._optional import require
+
+        require("openai", "vlm")
     from harnesswam.eval import manifest
 
     if ray_address not in (None, "auto"):  # refused before the manifest is written, not after
