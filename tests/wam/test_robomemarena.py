@@ -171,7 +171,7 @@ def test_the_harness_runs_a_libero_episode_inside_robomemarenas_loop(libero_part
     # Init state 1 of LIBERO-10 task 7. Through the runner's loop the harness places the soup, then misses the cream
     # cheese and ends the episode itself after two recoveries driven in OSC steps (a miss, kept as one: on init
     # states 0-3 the adapter completed none, while the in-process harness, whose recovery is joint-space, completes
-    # init state 0; docs/libero.md).
+    # init state 0: the OSC drive restores the end-effector pose, not the arm's posture; docs/libero.md).
     ep, parts = libero_parts
     adapter = HarnessPolicyAdapter(out=tmp_path, **parts)
     env = LiberoRunnerEnv(ep, 32)
